@@ -1,0 +1,1 @@
+//! ik (in progress).

@@ -1,0 +1,1 @@
+//! surrogate (in progress).

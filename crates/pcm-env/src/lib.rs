@@ -1,0 +1,1 @@
+//! Reaching tasks, the task distribution and the reinforcement-learning environment (single and vectorised) over any Dynamics.

@@ -1,0 +1,57 @@
+//! `pcm`: adaptive position control of pneumatic continuum manipulators by MAML
+//! meta-reinforcement learning. One module per subcommand under `cmd/`; all logic lives in the
+//! library crates under `crates/`.
+
+mod cmd;
+mod config;
+
+use clap::{Parser, Subcommand};
+
+/// Adaptive position control of a pneumatic continuum manipulator by MAML meta-RL.
+///
+/// Runs on the embedded physics twin of a two-section pneumatic arm, or on a real arm over
+/// Modbus RTU. Start with `pcm demo`.
+#[derive(Debug, Parser)]
+#[command(name = "pcm", version, about, long_about = None, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Motor babbling on the twin: write a pressure/position dataset (CSV) and its MCAP log.
+    Babble(cmd::babble::Args),
+    /// Train the LSTM surrogate of the arm's dynamics on a babbling dataset (or evaluate one).
+    TrainDynamics(cmd::train_dynamics::Args),
+    /// MAML meta-training of the reaching policy over a task distribution of targets.
+    MetaTrain(cmd::meta_train::Args),
+    /// Adapt a policy (meta-trained or random) to a new target by REINFORCE.
+    Adapt(cmd::adapt::Args),
+    /// Run on the real arm (or the emulated device): check, vent, babble, control, finetune, emulate.
+    RunHw(cmd::run_hw::Args),
+    /// Summarise, dump, export or plot an MCAP log (also a cut-off one).
+    Inspect(cmd::inspect::Args),
+    /// The whole pipeline on the twin: babble, train-dynamics, meta-train, adapt (MAML vs random).
+    Demo(cmd::demo::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Babble(a) => cmd::babble::run(a),
+        Command::TrainDynamics(a) => cmd::train_dynamics::run(a),
+        Command::MetaTrain(a) => cmd::meta_train::run(a),
+        Command::Adapt(a) => cmd::adapt::run(a),
+        Command::RunHw(a) => cmd::run_hw::run(a),
+        Command::Inspect(a) => cmd::inspect::run(a),
+        Command::Demo(a) => cmd::demo::run(a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
