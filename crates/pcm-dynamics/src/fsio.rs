@@ -24,6 +24,14 @@ where
     let mut w = BufWriter::new(tmp);
     fill(&mut w).map_err(name)?;
     let tmp = w.into_inner().map_err(|e| name(e.into_error()))?;
+    #[cfg(unix)]
+    {
+        // Temporary files are created 0600; an output file gets the usual 0644.
+        use std::os::unix::fs::PermissionsExt;
+        tmp.as_file()
+            .set_permissions(std::fs::Permissions::from_mode(0o644))
+            .map_err(name)?;
+    }
     tmp.as_file().sync_all().map_err(name)?;
     tmp.persist(path).map_err(|e| name(e.error))?;
     Ok(())

@@ -150,9 +150,7 @@ pub struct Batch<D> {
 impl<D: Dynamics + Clone> Batch<D> {
     /// `n` copies of `arm`.
     pub fn new(arm: D, n: usize) -> Self {
-        Self {
-            arms: vec![arm; n],
-        }
+        Self { arms: vec![arm; n] }
     }
 }
 
