@@ -4,6 +4,8 @@
 
 mod cmd;
 mod config;
+mod paths;
+mod progress;
 
 use clap::{Parser, Subcommand};
 

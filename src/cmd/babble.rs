@@ -1,10 +1,135 @@
-//! `pcm babble` (in progress).
+//! `pcm babble`: motor babbling on the twin → a CSV dataset and its MCAP log (SPEC §4).
+
+use crate::config;
+use anyhow::{bail, Context};
+use pcm_dynamics::babble::{self, BabbleConfig, Coverage};
+use pcm_dynamics::twin::{Twin, TwinConfig};
+use pcm_log::{secs_to_ns, CommandMsg, Logger, LoggerOptions, PositionMsg, PositionSource};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
 
 /// Arguments of `pcm babble`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Output dataset (CSV: t,u11,u12,u13,u21,u22,u23,x,y,z). Written atomically.
+    #[arg(long, value_name = "FILE.csv")]
+    pub out: PathBuf,
+    /// Number of samples (control periods) [default: 21000, the paper's size].
+    #[arg(long, value_name = "N", allow_hyphen_values = true)]
+    pub samples: Option<i64>,
+    /// Seed of the babbling sequence and the camera noise.
+    #[arg(long, value_name = "S")]
+    pub seed: Option<u64>,
+    /// MCAP log of the run [default: the output path with extension .mcap].
+    #[arg(long, value_name = "FILE.mcap")]
+    pub log: Option<PathBuf>,
+    /// TOML file with `[twin]` and `[babble]` tables (and `seed`); flags override it.
+    #[arg(long, value_name = "FILE.toml")]
+    pub config: Option<PathBuf>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
 
-/// Run the subcommand.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`pcm babble` is not available in this build yet")
+/// The configuration file of `pcm babble`.
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BabbleFile {
+    /// Seed of the babbling sequence and the camera noise.
+    pub seed: u64,
+    /// The twin's parameters.
+    pub twin: TwinConfig,
+    /// The babbling parameters.
+    pub babble: BabbleConfig,
+}
+
+#[derive(Debug, Serialize)]
+struct Summary<'a> {
+    out: &'a Path,
+    log: &'a Path,
+    samples: usize,
+    seed: u64,
+    duration_s: f64,
+    coverage: Coverage,
+}
+
+/// Run `pcm babble`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut file: BabbleFile = config::load_or_default(args.config.as_deref())?;
+    if let Some(n) = args.samples {
+        if n < 1 {
+            bail!("--samples must be a positive number of samples, got {n}");
+        }
+        file.babble.samples = n as usize;
+    }
+    if let Some(seed) = args.seed {
+        file.seed = seed;
+    }
+    file.babble.validate()?;
+    let mut twin = Twin::new(file.twin.clone())?;
+    crate::paths::check_output_path(&args.out, "dataset")?;
+    let log_path = args.log.clone().unwrap_or_else(|| args.out.with_extension("mcap"));
+    crate::paths::check_output_path(&log_path, "log")?;
+    if log_path == args.out {
+        bail!("the log and the dataset would both be {}", args.out.display());
+    }
+
+    let opts = LoggerOptions::default()
+        .with_metadata("command", "babble")
+        .with_metadata("seed", file.seed.to_string())
+        .with_metadata("config", toml::to_string(&file).unwrap_or_default());
+    let mut log = Logger::create(&log_path, opts).with_context(|| format!("cannot create log {}", log_path.display()))?;
+    let stop = pcm_log::ctrlc_flag()?;
+    let bar = crate::progress::bar(file.babble.samples as u64, "babbling");
+    let mut log_err = None;
+    let ds = babble::babble(&mut twin, &file.babble, file.seed, |s| {
+        let t = secs_to_ns(s.t);
+        let r = log
+            .command(t, &CommandMsg::unfiltered(s.u))
+            .and_then(|_| log.position(t, &PositionMsg::new(s.x, PositionSource::Twin)));
+        if let Err(e) = r {
+            log_err.get_or_insert(e);
+        }
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    if let Some(e) = log_err {
+        return Err(e).context("writing the babbling log");
+    }
+    if stop.load(std::sync::atomic::Ordering::Relaxed) {
+        log.finish()?;
+        bail!("interrupted: no dataset written (the log {} holds what ran)", log_path.display());
+    }
+    ds.write_csv(&args.out)?;
+    log.finish()?;
+
+    let summary = Summary {
+        out: &args.out,
+        log: &log_path,
+        samples: ds.len(),
+        seed: file.seed,
+        duration_s: ds.len() as f64 * file.twin.dt_s,
+        coverage: babble::coverage(&ds),
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        print_summary(&summary);
+    }
+    Ok(())
+}
+
+fn print_summary(s: &Summary) {
+    let c = &s.coverage;
+    println!("wrote {} samples ({:.0} s of babbling, seed {}) to {}", s.samples, s.duration_s, s.seed, s.out.display());
+    println!("log: {}", s.log.display());
+    println!("coverage (mm):   min       max");
+    for (a, name) in ["x", "y", "z"].iter().enumerate() {
+        println!("  {name}        {:>8.1}  {:>8.1}", c.min[a], c.max[a]);
+    }
+    println!(
+        "task box visited: {:.1} % of its 10×10×10 cells (x, y ∈ [−200, 200], z ∈ [630, 830] mm)",
+        100.0 * c.box_share
+    );
 }
