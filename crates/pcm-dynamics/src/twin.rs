@@ -77,7 +77,7 @@ impl Default for TwinConfig {
     fn default() -> Self {
         Self {
             dt_s: 0.1,
-            substep_s: 0.01,
+            substep_s: 0.02,
             p_max_kpa: 600.0,
             section_length_mm: 415.0,
             radius_mm: 37.5,

@@ -114,11 +114,24 @@ impl SectionMechanics {
         let l = self.lengths(q);
         for i in 0..3 {
             let (fi, dfi) = self.muscle_force(l[i], p[i]);
+            if dfi == 0.0 && fi == 0.0 {
+                continue;
+            }
             let (c, sn) = self.dirs[i];
             let v = Vector3::new(c, sn, -1.0);
             f += v * fi;
-            k += v * v.transpose() * dfi;
+            // vᵢvᵢᵀ is symmetric: fill the upper triangle, mirror below.
+            let (cc, cs, ss) = (c * c * dfi, c * sn * dfi, sn * sn * dfi);
+            k[(0, 0)] += cc;
+            k[(0, 1)] += cs;
+            k[(1, 1)] += ss;
+            k[(0, 2)] -= c * dfi;
+            k[(1, 2)] -= sn * dfi;
+            k[(2, 2)] += dfi;
         }
+        k[(1, 0)] = k[(0, 1)];
+        k[(2, 0)] = k[(0, 2)];
+        k[(2, 1)] = k[(1, 2)];
         ForceState { f, k }
     }
 
