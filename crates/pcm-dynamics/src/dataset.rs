@@ -272,6 +272,21 @@ mod tests {
         assert_eq!(b.t[0], ds.t[4]);
     }
 
+    proptest::proptest! {
+        #[test]
+        fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..400)) {
+            let _ = Dataset::from_reader(&bytes[..], Path::new("fuzz.csv"));
+        }
+
+        #[test]
+        fn arbitrary_rows_after_a_valid_header_never_panic(body in "[-0-9.,eEnaNIf \n]{0,300}") {
+            let text = format!("{HEADER}{body}");
+            if let Ok(ds) = parse(&text) {
+                proptest::prop_assert!(ds.x.iter().flatten().all(|v| v.is_finite()));
+            }
+        }
+    }
+
     #[test]
     fn bad_files_name_the_problem() {
         let cases: [(&str, &str); 7] = [
