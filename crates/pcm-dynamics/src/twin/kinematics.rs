@@ -120,11 +120,24 @@ pub fn section_pose(q: &SectionQ, d: f64) -> SectionPose {
     SectionPose { p, r, dp, dr }
 }
 
+/// Tip position p (m) and orientation R of one section relative to its base: the formulas
+/// of [`section_pose`] without the derivatives (the fast path of every twin step).
+#[inline]
+pub fn section_transform(q: &SectionQ, d: f64) -> (Vector3<f64>, Matrix3<f64>) {
+    let (dx, dy, s) = (q.x, q.y, q.z);
+    let bf = BendFunctions::at((dx * dx + dy * dy) / (d * d));
+    let c = s / d;
+    let p = Vector3::new(c * dx * bf.g, c * dy * bf.g, s * bf.f2);
+    let w = skew(&Vector3::new(-dy / d, dx / d, 0.0));
+    (p, Matrix3::identity() + w * bf.f2 + w * w * bf.g)
+}
+
 /// Tip of the two-section arm: tip = p₁ + R₁ p₂ (m).
+#[inline]
 pub fn tip(q1: &SectionQ, q2: &SectionQ, d: f64) -> Vector3<f64> {
-    let a = section_pose(q1, d);
-    let b = section_pose(q2, d);
-    a.p + a.r * b.p
+    let (p1, r1) = section_transform(q1, d);
+    let (p2, _) = section_transform(q2, d);
+    p1 + r1 * p2
 }
 
 /// Tip and its Jacobian ∂tip/∂(q₁, q₂) (3 × 6, columns Δx₁, Δy₁, s₁, Δx₂, Δy₂, s₂).
@@ -237,6 +250,8 @@ mod tests {
                 let q = random_q(&mut rng, scale);
                 let pose = section_pose(&q, D);
                 let (p, r) = classic_section(lengths(&q));
+                let (p_fast, r_fast) = section_transform(&q, D);
+                assert_eq!((p_fast, r_fast), (pose.p, pose.r));
                 // Positions compared in mm.
                 assert!(
                     (pose.p - p).norm() * 1e3 < 1e-9,
