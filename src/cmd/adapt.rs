@@ -1,10 +1,267 @@
-//! `pcm adapt` (in progress).
+//! `pcm adapt`: adapt a policy (meta-trained or random) to a new target by REINFORCE and report
+//! the SPEC §8 metrics (updates to 3 mm, updates to plateau, final error per axis, max abs and
+//! Euclidean error, wall time). Writes an MCAP log (`--log`, default `adapt.mcap`) with the
+//! per-update metrics and the final evaluation episode, and optionally the adapted policy.
+
+use anyhow::{bail, Context};
+use pcm_env::{EnvConfig, Task, VecEnv};
+use pcm_maml::backend::{Backend, DynamicsSpec};
+use pcm_maml::checkpoint::{self, PolicyMeta};
+use pcm_maml::{AdaptConfig, AdaptSummary, GaussianMlp, MamlConfig, Optimizer, UpdateRecord};
+use std::path::{Path, PathBuf};
 
 /// Arguments of `pcm adapt`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Initial policy: a `pcm meta-train` output directory (or policy file), or `random`.
+    #[arg(long)]
+    pub init: String,
+    /// Target position x,y,z in mm, e.g. `0,80,740` (the paper's Task 1).
+    #[arg(long, allow_hyphen_values = true)]
+    pub target: String,
+    /// Number of adaptation updates (overrides the config file).
+    #[arg(long)]
+    pub updates: Option<usize>,
+    /// Dynamics to adapt on: `twin`, or the directory of a trained LSTM surrogate.
+    #[arg(long, default_value = "twin")]
+    pub dynamics: String,
+    /// Adaptation settings (TOML; every key optional, see `AdaptConfig`).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Seed of the sampling and of the random initialisation (overrides the config file).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Optimiser after the first SGD update(s): `adam` (paper) or `sgd`.
+    #[arg(long)]
+    pub optimizer: Option<String>,
+    /// Adam learning rate (overrides the config file).
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Print one JSON summary (with every update record) instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// MCAP log of the adaptation.
+    #[arg(long, default_value = "adapt.mcap")]
+    pub log: PathBuf,
+    /// Save the adapted policy into this directory.
+    #[arg(long)]
+    pub save: Option<PathBuf>,
+}
+
+/// Parse `x,y,z` (mm), rejecting anything that is not three finite numbers.
+pub fn parse_target(s: &str) -> anyhow::Result<[f64; 3]> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != 3 {
+        bail!("--target {s:?}: expected three numbers x,y,z in mm, e.g. 0,80,740");
+    }
+    let mut t = [0.0; 3];
+    for (v, p) in t.iter_mut().zip(&parts) {
+        *v = p
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .with_context(|| format!("--target {s:?}: {p:?} is not a finite number"))?;
+    }
+    Ok(t)
+}
+
+/// The initial policy and the environment configuration it was trained for.
+pub fn load_init(
+    init: &str,
+    seed: u64,
+) -> anyhow::Result<(GaussianMlp<f32>, EnvConfig, Option<PolicyMeta>)> {
+    if init == "random" {
+        let cfg = MamlConfig::default();
+        let pol = GaussianMlp::init(cfg.arch(), cfg.init_log_std, seed)?;
+        return Ok((pol, cfg.env, None));
+    }
+    let (pol, meta) = checkpoint::load(Path::new(init))?;
+    let env = meta
+        .config
+        .get("env")
+        .cloned()
+        .map(serde_json::from_value::<EnvConfig>)
+        .transpose()
+        .with_context(|| format!("{init}: environment configuration in the metadata"))?
+        .unwrap_or_default();
+    Ok((pol, env, Some(meta)))
+}
+
+/// Adapt `pol` to `target` on `backend` with `cfg`; `on_update` sees each record.
+pub fn adapt_on(
+    backend: &Backend,
+    pol: &mut GaussianMlp<f32>,
+    env_cfg: EnvConfig,
+    target: [f64; 3],
+    cfg: &AdaptConfig,
+    on_update: impl FnMut(&UpdateRecord),
+) -> anyhow::Result<AdaptSummary> {
+    let task = Task::new(target);
+    let mut env = VecEnv::new(
+        backend.batch(cfg.trajectories)?,
+        env_cfg,
+        &vec![task; cfg.trajectories],
+    )?;
+    let mut eval = VecEnv::new(backend.batch(1)?, env_cfg, &[task])?;
+    Ok(pcm_maml::adapt(pol, &mut env, &mut eval, cfg, on_update)?)
+}
+
+/// Write the adaptation log: per-update metrics, the target, the final evaluation episode.
+pub fn write_log(
+    path: &Path,
+    summary: &AdaptSummary,
+    meta: &[(&str, String)],
+) -> anyhow::Result<()> {
+    let mut opts = pcm_log::LoggerOptions::default().with_metadata("command", "adapt");
+    for (k, v) in meta {
+        opts = opts.with_metadata(k, v.clone());
+    }
+    let mut log = pcm_log::Logger::create(path, opts)
+        .with_context(|| format!("cannot create {}", path.display()))?;
+    log.target(0, &pcm_log::TargetMsg::new(summary.target))?;
+    for r in &summary.records {
+        let t = pcm_log::secs_to_ns(r.elapsed_s);
+        log.metrics(
+            t,
+            "adapt",
+            r.update as u64,
+            &[
+                ("sampled_return", r.sampled_return),
+                ("eval_return", r.eval_return),
+                ("error_x_mm", r.error_mm[0]),
+                ("error_y_mm", r.error_mm[1]),
+                ("error_z_mm", r.error_mm[2]),
+                ("max_abs_error_mm", r.max_abs_error_mm),
+                ("euclidean_error_mm", r.euclidean_error_mm),
+            ],
+        )?;
+    }
+    let t_end = pcm_log::secs_to_ns(summary.wall_s);
+    for (k, p) in summary.final_positions.iter().enumerate() {
+        let t = t_end + pcm_log::secs_to_ns(0.1 * (k + 1) as f64);
+        log.position(
+            t,
+            &pcm_log::PositionMsg::new(*p, pcm_log::PositionSource::Twin),
+        )?;
+    }
+    let d = summary.euclidean_error_mm;
+    log.episode(
+        t_end + pcm_log::secs_to_ns(0.1 * summary.final_positions.len() as f64),
+        &pcm_log::EpisodeMsg {
+            episode: 0,
+            task: None,
+            steps: summary.final_positions.len() as u64,
+            ret: summary.records.last().map_or(f64::NAN, |r| r.eval_return),
+            final_distance_mm: Some(d),
+            final_error_mm: Some(summary.final_error_mm),
+        },
+    )?;
+    log.finish()?;
+    Ok(())
+}
+
+fn fmt_opt(u: Option<usize>) -> String {
+    u.map_or("not reached".into(), |u| u.to_string())
+}
 
 /// Run the subcommand.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`pcm adapt` is not available in this build yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let target = parse_target(&args.target)?;
+    let mut cfg: AdaptConfig = crate::config::load_or_default(args.config.as_deref())?;
+    if let Some(u) = args.updates {
+        cfg.updates = u;
+    }
+    if let Some(s) = args.seed {
+        cfg.seed = s;
+    }
+    if let Some(lr) = args.lr {
+        cfg.lr = lr;
+    }
+    if let Some(o) = &args.optimizer {
+        cfg.optimizer = match o.as_str() {
+            "adam" => Optimizer::Adam,
+            "sgd" => Optimizer::Sgd,
+            other => bail!("--optimizer {other:?}: expected `adam` or `sgd`"),
+        };
+    }
+    cfg.validate()?;
+    let backend = Backend::open(DynamicsSpec::parse(&args.dynamics))?;
+    if !pcm_dynamics::ik::is_reachable(backend.twin_config(), &target, 0.5) {
+        eprintln!(
+            "warning: target {target:?} mm is not statically reachable by the twin (IK residual > 0.5 mm)"
+        );
+    }
+    let (mut pol, env_cfg, meta) = load_init(&args.init, cfg.seed)?;
+    // Without a config file, the SGD step is the meta-training inner step the policy was trained
+    // for.
+    if args.config.is_none() {
+        if let Some(alpha) = meta
+            .as_ref()
+            .and_then(|m| m.config.get("alpha"))
+            .and_then(|a| a.as_f64())
+        {
+            cfg.alpha = alpha;
+        }
+    }
+    if !args.json {
+        println!(
+            "adapting {} to target ({}, {}, {}) mm on {}: {} updates × {} trajectories",
+            args.init,
+            target[0],
+            target[1],
+            target[2],
+            backend.spec().describe(),
+            cfg.updates,
+            cfg.trajectories
+        );
+        println!("update   return  eval-return   err x    err y    err z  max|err|  (mm)");
+    }
+    let json = args.json;
+    let summary = adapt_on(&backend, &mut pol, env_cfg, target, &cfg, |r| {
+        if !json {
+            println!(
+                "{:6} {:8.3} {:12.3} {:8.2} {:8.2} {:8.2} {:8.2}",
+                r.update,
+                r.sampled_return,
+                r.eval_return,
+                r.error_mm[0],
+                r.error_mm[1],
+                r.error_mm[2],
+                r.max_abs_error_mm
+            );
+        }
+    })?;
+    write_log(
+        &args.log,
+        &summary,
+        &[
+            ("init", args.init.clone()),
+            ("dynamics", backend.spec().describe()),
+            ("config", serde_json::to_string(&cfg)?),
+        ],
+    )?;
+    if let Some(dir) = &args.save {
+        let m = PolicyMeta::new(
+            pol.arch().clone(),
+            meta.as_ref().map_or(0, |m| m.iteration),
+            cfg.seed,
+            serde_json::json!({ "adapted_from": args.init, "adapt": cfg, "env": env_cfg, "target_mm": target }),
+        );
+        checkpoint::save(dir, &pol, &m)?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        let e = summary.final_error_mm;
+        println!("updates to 3 mm:    {}", fmt_opt(summary.updates_to_3mm));
+        println!("updates to plateau: {}", summary.updates_to_plateau);
+        println!(
+            "final error:        ({:.2}, {:.2}, {:.2}) mm",
+            e[0], e[1], e[2]
+        );
+        println!("max abs error:      {:.2} mm", summary.max_abs_error_mm);
+        println!("euclidean error:    {:.2} mm", summary.euclidean_error_mm);
+        println!("wall time:          {:.2} s", summary.wall_s);
+    }
+    Ok(())
 }

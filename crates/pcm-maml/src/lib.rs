@@ -1,1 +1,38 @@
-//! Gaussian MLP policy with hand-written backprop and R-operator, linear baseline, REINFORCE, TRPO with conjugate gradients, MAML.
+//! MAML meta-reinforcement learning for position control of a pneumatic continuum manipulator
+//! (SPEC §7–8), all derivatives written by hand:
+//!
+//! - [`policy`]: the Gaussian MLP (6 → 256 → 256 → 6, tanh, state-independent log-std) with
+//!   batched forward, backprop, R-forward, Pearlmutter Hessian-vector and Fisher-vector products;
+//! - [`baseline`], [`returns`]: the linear feature baseline, discounted returns, GAE(λ),
+//!   advantage normalisation;
+//! - [`cg`]: conjugate gradients;
+//! - [`meta`]: the MAML objective through one REINFORCE inner step, the second-order
+//!   meta-gradient, the meta-Fisher product and the TRPO outer step with its line search;
+//! - [`mod@rollout`]: batched trajectories through a `pcm_env::VecEnv`;
+//! - [`trainer`]: the meta-trainer with checkpoints and resume ([`checkpoint`]);
+//! - [`mod@adapt`]: fast adaptation to a new target by REINFORCE, with the SPEC §8 metrics.
+//!
+//! Everything numeric is generic over [`pcm_num::Float`]: training runs in `f32`, the
+//! derivative tests in `f64`.
+
+// Index loops read like the equations they implement.
+#![allow(clippy::needless_range_loop)]
+
+pub mod adapt;
+pub mod backend;
+pub mod baseline;
+pub mod cg;
+pub mod checkpoint;
+mod error;
+pub mod meta;
+pub mod policy;
+pub mod returns;
+pub mod rollout;
+pub mod trainer;
+
+pub use adapt::{adapt, AdaptConfig, AdaptSummary, Optimizer, UpdateRecord};
+pub use error::MamlError;
+pub use meta::{trpo_step, MetaProblem, Samples, StepReport, TrpoConfig};
+pub use policy::{mean_kl, Arch, Backward, Forward, GaussianMlp, RForward};
+pub use rollout::{rollout, ActionMode, Rollout};
+pub use trainer::{run_training, IterationMetrics, MamlConfig, Trainer};

@@ -1,0 +1,466 @@
+//! The MAML objective through one REINFORCE inner step, and its TRPO outer step (SPEC §7).
+//!
+//! For task i with inner data D_i (normalised advantages Â) and post-adaptation data D'_i:
+//! - inner loss L_in,i(θ) = −(1/N) Σ_n Â_n log π_θ(a_n|s_n), adapted θ'_i(θ) = θ − α ∇L_in,i(θ);
+//! - outer surrogate L_out(θ) = −(1/n) Σ_i mean_{D'_i}[π_{θ'_i(θ)}(a|s)/π_old(a|s) · Â], where
+//!   π_old = π_{θ'_i(θ₀)} is the policy that collected D'_i;
+//! - meta-gradient g = (1/n) Σ_i (I − α H_i) g_i, g_i = ∇L_out,i at θ'_i, H_i = ∇²L_in,i at θ;
+//! - meta-Fisher F v = (1/n) Σ_i (I − α H_i) F_i (I − α H_i) v + damping·v, F_i the Fisher of
+//!   π at θ'_i on D'_i — the Hessian of the mean KL through the adaptation at θ₀.
+//!
+//! [`MetaProblem`] holds these at the current θ₀; [`trpo_step`] solves F s = g by conjugate
+//! gradients, scales to the KL radius and line-searches with re-adaptation on the stored data.
+
+use crate::cg::conjugate_gradient;
+use crate::policy::{mean_kl, Backward, Forward, GaussianMlp};
+use crate::MamlError;
+use pcm_num::Float;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// One task's samples, flattened over trajectories and steps (N rows).
+#[derive(Debug, Clone)]
+pub struct Samples<T> {
+    /// Number of samples N.
+    pub n: usize,
+    /// Observations, N × obs_dim.
+    pub obs: Vec<T>,
+    /// Actions taken, N × act_dim.
+    pub actions: Vec<T>,
+    /// Advantage estimates Â (normalised per task), N.
+    pub adv: Vec<T>,
+}
+
+/// The inner loss at one point: forward pass, weights w = Â/N, loss, gradient and the
+/// back-propagated errors for Hessian-vector products.
+#[derive(Debug, Clone)]
+pub struct InnerEval<T> {
+    /// Forward pass on the inner data.
+    pub fwd: Forward<T>,
+    /// Back-propagated errors (for H·v).
+    pub back: Backward<T>,
+    /// Sample weights w_n = Â_n/N.
+    pub w: Vec<T>,
+    /// L_in.
+    pub loss: T,
+    /// ∇L_in.
+    pub grad: Vec<T>,
+}
+
+/// Inner REINFORCE loss L_in = −(1/N) Σ Â_n log π(a_n|s_n) and its gradient at `pol`.
+pub fn inner_eval<T: Float>(
+    pol: &GaussianMlp<T>,
+    d: &Samples<T>,
+) -> Result<InnerEval<T>, MamlError> {
+    let fwd = pol.forward(&d.obs, d.n)?;
+    let inv_n = T::ONE / T::from_f64(d.n.max(1) as f64);
+    let w: Vec<T> = d.adv.iter().map(|&a| a * inv_n).collect();
+    let (loss, grad, back) = pol.weighted_nll_grad(&fwd, &d.actions, &w)?;
+    Ok(InnerEval {
+        fwd,
+        back,
+        w,
+        loss,
+        grad,
+    })
+}
+
+/// θ' = θ − α g.
+pub fn sgd_params<T: Float>(theta: &[T], grad: &[T], alpha: f64) -> Vec<T> {
+    let a = T::from_f64(alpha);
+    theta.iter().zip(grad).map(|(&t, &g)| t - a * g).collect()
+}
+
+/// TRPO outer-step settings.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrpoConfig {
+    /// Inner step size α.
+    pub alpha: f64,
+    /// KL radius δ.
+    pub max_kl: f64,
+    /// Conjugate-gradient iterations.
+    pub cg_iters: usize,
+    /// Damping added to the meta-Fisher product.
+    pub cg_damping: f64,
+    /// Line-search trials.
+    pub ls_steps: usize,
+    /// Line-search backtracking ratio ω.
+    pub ls_ratio: f64,
+    /// Drop the (I − αH_i) factors (first-order MAML).
+    pub first_order: bool,
+}
+
+impl Default for TrpoConfig {
+    fn default() -> Self {
+        Self {
+            alpha: 0.1,
+            max_kl: 0.01,
+            cg_iters: 10,
+            cg_damping: 1e-5,
+            ls_steps: 15,
+            ls_ratio: 0.8,
+            first_order: false,
+        }
+    }
+}
+
+impl TrpoConfig {
+    /// Check every value (positive, finite, ratio in (0, 1)); the message names the field.
+    pub fn validate(&self) -> Result<(), MamlError> {
+        let pos = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(MamlError::Config(format!(
+                    "{name} must be positive and finite, got {v}"
+                )))
+            }
+        };
+        pos("alpha", self.alpha)?;
+        pos("max_kl", self.max_kl)?;
+        if !(self.cg_damping.is_finite() && self.cg_damping >= 0.0) {
+            return Err(MamlError::Config(format!(
+                "cg_damping must be ≥ 0 and finite, got {}",
+                self.cg_damping
+            )));
+        }
+        if !(self.ls_ratio > 0.0 && self.ls_ratio < 1.0) {
+            return Err(MamlError::Config(format!(
+                "ls_ratio must be in (0, 1), got {}",
+                self.ls_ratio
+            )));
+        }
+        if self.cg_iters == 0 || self.ls_steps == 0 {
+            return Err(MamlError::Config(format!(
+                "cg_iters and ls_steps must be ≥ 1, got {} and {}",
+                self.cg_iters, self.ls_steps
+            )));
+        }
+        Ok(())
+    }
+}
+
+struct TaskState<T> {
+    inner: InnerEval<T>,
+    adapted: GaussianMlp<T>,
+    out_fwd: Forward<T>,
+    old_logp: Vec<T>,
+    outer_loss: T,
+    outer_grad: Vec<T>,
+}
+
+/// The MAML-TRPO objective around the current parameters θ₀ over a meta-batch.
+pub struct MetaProblem<'a, T> {
+    pol: &'a GaussianMlp<T>,
+    tasks: &'a [(Samples<T>, Samples<T>)],
+    cfg: &'a TrpoConfig,
+    states: Vec<TaskState<T>>,
+}
+
+fn outer_surrogate<T: Float>(
+    pol: &GaussianMlp<T>,
+    fwd: &Forward<T>,
+    d: &Samples<T>,
+    old_logp: &[T],
+) -> Result<(T, Vec<T>), MamlError> {
+    let logp = pol.log_prob(fwd, &d.actions)?;
+    let inv_n = T::ONE / T::from_f64(d.n.max(1) as f64);
+    let mut loss = T::ZERO;
+    let w: Vec<T> = logp
+        .iter()
+        .zip(old_logp)
+        .zip(&d.adv)
+        .map(|((&l, &o), &a)| {
+            let ratio = (l - o).exp();
+            loss -= ratio * a * inv_n;
+            ratio * a * inv_n
+        })
+        .collect();
+    Ok((loss, w))
+}
+
+fn sub_scaled<T: Float>(a: &[T], b: &[T], s: T) -> Vec<T> {
+    a.iter().zip(b).map(|(&x, &y)| x - s * y).collect()
+}
+
+impl<'a, T: Float> MetaProblem<'a, T> {
+    /// Adapt every task at θ₀ = `pol` and evaluate its outer surrogate and gradient; π_old of
+    /// task i is π_{θ'_i(θ₀)}. `tasks[i]` = (D_i, D'_i).
+    pub fn new(
+        pol: &'a GaussianMlp<T>,
+        tasks: &'a [(Samples<T>, Samples<T>)],
+        cfg: &'a TrpoConfig,
+    ) -> Result<Self, MamlError> {
+        let states = tasks
+            .par_iter()
+            .map(|(din, dout)| {
+                let inner = inner_eval(pol, din)?;
+                let adapted = pol.with_params(sgd_params(pol.params(), &inner.grad, cfg.alpha))?;
+                let out_fwd = adapted.forward(&dout.obs, dout.n)?;
+                let old_logp = adapted.log_prob(&out_fwd, &dout.actions)?;
+                let (outer_loss, w) = outer_surrogate(&adapted, &out_fwd, dout, &old_logp)?;
+                let (_, outer_grad, _) = adapted.weighted_nll_grad(&out_fwd, &dout.actions, &w)?;
+                Ok(TaskState {
+                    inner,
+                    adapted,
+                    out_fwd,
+                    old_logp,
+                    outer_loss,
+                    outer_grad,
+                })
+            })
+            .collect::<Result<Vec<_>, MamlError>>()?;
+        Ok(Self {
+            pol,
+            tasks,
+            cfg,
+            states,
+        })
+    }
+
+    /// Outer surrogate L_out(θ₀) (mean over tasks).
+    pub fn loss(&self) -> f64 {
+        let n = self.states.len().max(1) as f64;
+        self.states
+            .iter()
+            .map(|s| s.outer_loss.to_f64())
+            .sum::<f64>()
+            / n
+    }
+
+    /// Mean pre-adaptation inner loss (diagnostic).
+    pub fn inner_loss(&self) -> f64 {
+        let n = self.states.len().max(1) as f64;
+        self.states
+            .iter()
+            .map(|s| s.inner.loss.to_f64())
+            .sum::<f64>()
+            / n
+    }
+
+    /// The adapted parameters θ'_i(θ₀) of every task.
+    pub fn adapted(&self) -> Vec<&GaussianMlp<T>> {
+        self.states.iter().map(|s| &s.adapted).collect()
+    }
+
+    fn apply_i_minus_alpha_h(
+        &self,
+        s: &TaskState<T>,
+        din: &Samples<T>,
+        v: &[T],
+    ) -> Result<Vec<T>, MamlError> {
+        if self.cfg.first_order {
+            return Ok(v.to_vec());
+        }
+        let hv =
+            self.pol
+                .weighted_nll_hvp(&s.inner.fwd, &s.inner.back, &din.actions, &s.inner.w, v)?;
+        Ok(sub_scaled(v, &hv, T::from_f64(self.cfg.alpha)))
+    }
+
+    /// Meta-gradient g = (1/n) Σ_i (I − α H_i) g_i (first order: (1/n) Σ_i g_i).
+    pub fn gradient(&self) -> Result<Vec<T>, MamlError> {
+        let parts = self
+            .states
+            .par_iter()
+            .zip(self.tasks.par_iter())
+            .map(|(s, (din, _))| self.apply_i_minus_alpha_h(s, din, &s.outer_grad))
+            .collect::<Result<Vec<_>, MamlError>>()?;
+        Ok(mean_of(parts, self.pol.n_params()))
+    }
+
+    /// Meta-Fisher product F v = (1/n) Σ_i (I − αH_i) F_i (I − αH_i) v + damping·v.
+    pub fn fisher_vp(&self, v: &[T]) -> Result<Vec<T>, MamlError> {
+        let parts = self
+            .states
+            .par_iter()
+            .zip(self.tasks.par_iter())
+            .map(|(s, (din, _))| {
+                let u = self.apply_i_minus_alpha_h(s, din, v)?;
+                let fu = s.adapted.fisher_vp(&s.out_fwd, &u)?;
+                self.apply_i_minus_alpha_h(s, din, &fu)
+            })
+            .collect::<Result<Vec<_>, MamlError>>()?;
+        let mut out = mean_of(parts, self.pol.n_params());
+        let d = T::from_f64(self.cfg.cg_damping);
+        for (o, &x) in out.iter_mut().zip(v) {
+            *o += d * x;
+        }
+        Ok(out)
+    }
+
+    /// Re-adapt every task from θ = `params` on the stored D_i and Â, and return the outer
+    /// surrogate L_out(θ) and the mean KL(π_old ‖ π_{θ'_i(θ)}) on D'_i.
+    pub fn evaluate(&self, params: &[T]) -> Result<(f64, f64), MamlError> {
+        let pol = self.pol.with_params(params.to_vec())?;
+        let parts = self
+            .states
+            .par_iter()
+            .zip(self.tasks.par_iter())
+            .map(|(s, (din, dout))| {
+                let inner = inner_eval(&pol, din)?;
+                let adapted =
+                    pol.with_params(sgd_params(pol.params(), &inner.grad, self.cfg.alpha))?;
+                let fwd = adapted.forward(&dout.obs, dout.n)?;
+                let (loss, _) = outer_surrogate(&adapted, &fwd, dout, &s.old_logp)?;
+                let kl = mean_kl(&s.out_fwd.mu, &s.out_fwd.log_std, &fwd);
+                Ok((loss.to_f64(), kl.to_f64()))
+            })
+            .collect::<Result<Vec<_>, MamlError>>()?;
+        let n = parts.len().max(1) as f64;
+        Ok((
+            parts.iter().map(|p| p.0).sum::<f64>() / n,
+            parts.iter().map(|p| p.1).sum::<f64>() / n,
+        ))
+    }
+}
+
+fn mean_of<T: Float>(parts: Vec<Vec<T>>, len: usize) -> Vec<T> {
+    let mut out = vec![T::ZERO; len];
+    let n = parts.len().max(1);
+    for p in &parts {
+        for (o, &x) in out.iter_mut().zip(p) {
+            *o += x;
+        }
+    }
+    let inv = T::ONE / T::from_f64(n as f64);
+    for o in &mut out {
+        *o *= inv;
+    }
+    out
+}
+
+/// What one TRPO outer step did.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct StepReport {
+    /// Whether a step was taken.
+    pub accepted: bool,
+    /// Why no step was taken (guard or failed line search).
+    pub reject_reason: Option<String>,
+    /// L_out before the step.
+    pub loss_before: f64,
+    /// L_out after the step (= before when rejected).
+    pub loss_after: f64,
+    /// Mean KL of the accepted step (0 when rejected).
+    pub kl: f64,
+    /// Line-search trials evaluated.
+    pub ls_steps: usize,
+    /// Full step scale √(2δ / sᵀFs).
+    pub step_scale: f64,
+    /// Euclidean norm of the parameter change taken.
+    pub step_norm: f64,
+    /// ‖g‖.
+    pub grad_norm: f64,
+    /// Final CG residual norm.
+    pub cg_residual: f64,
+    /// CG iterations run.
+    pub cg_iterations: usize,
+    /// sᵀFs of the CG solution.
+    pub shs: f64,
+}
+
+fn norm<T: Float>(v: &[T]) -> f64 {
+    v.iter()
+        .map(|x| x.to_f64() * x.to_f64())
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// One MAML-TRPO outer step on `pol`, in place; the parameters change only when a line-search
+/// trial is accepted (finite, improves L_out, KL ≤ δ). Every non-finite or non-positive-curvature
+/// case rejects the step and says so in the report; the policy is then unchanged.
+pub fn trpo_step<T: Float>(
+    pol: &mut GaussianMlp<T>,
+    tasks: &[(Samples<T>, Samples<T>)],
+    cfg: &TrpoConfig,
+) -> Result<StepReport, MamlError> {
+    cfg.validate()?;
+    let (report, new_params) = {
+        let prob = MetaProblem::new(pol, tasks, cfg)?;
+        let loss_before = prob.loss();
+        let mut report = StepReport {
+            accepted: false,
+            reject_reason: None,
+            loss_before,
+            loss_after: loss_before,
+            kl: 0.0,
+            ls_steps: 0,
+            step_scale: 0.0,
+            step_norm: 0.0,
+            grad_norm: 0.0,
+            cg_residual: f64::NAN,
+            cg_iterations: 0,
+            shs: f64::NAN,
+        };
+        let reject = |mut r: StepReport, why: String| {
+            r.reject_reason = Some(why);
+            Ok((r, None))
+        };
+        let step: Result<(StepReport, Option<Vec<T>>), MamlError> = (|| {
+            if !loss_before.is_finite() {
+                return reject(
+                    report.clone(),
+                    format!("non-finite surrogate loss {loss_before}"),
+                );
+            }
+            let g = prob.gradient()?;
+            report.grad_norm = norm(&g);
+            if !report.grad_norm.is_finite() {
+                return reject(report.clone(), "non-finite meta-gradient".into());
+            }
+            if report.grad_norm == 0.0 {
+                return reject(report.clone(), "zero meta-gradient".into());
+            }
+            let cg = match conjugate_gradient(|v| prob.fisher_vp(v), &g, cfg.cg_iters, 1e-10) {
+                Ok(c) => c,
+                Err(e) => return reject(report.clone(), format!("conjugate gradients: {e}")),
+            };
+            report.cg_residual = cg.residual;
+            report.cg_iterations = cg.iterations;
+            let fx = prob.fisher_vp(&cg.x)?;
+            let shs: f64 =
+                cg.x.iter()
+                    .zip(&fx)
+                    .map(|(a, b)| a.to_f64() * b.to_f64())
+                    .sum();
+            report.shs = shs;
+            if !(shs.is_finite() && shs > 0.0 && pcm_num::all_finite(&cg.x)) {
+                return reject(report.clone(), format!("bad curvature sᵀFs = {shs:e}"));
+            }
+            let scale = (2.0 * cfg.max_kl / shs).sqrt();
+            report.step_scale = scale;
+            let theta = pol.params();
+            let mut frac = 1.0;
+            for trial in 0..cfg.ls_steps {
+                report.ls_steps = trial + 1;
+                let s = T::from_f64(scale * frac);
+                let cand: Vec<T> = theta.iter().zip(&cg.x).map(|(&t, &x)| t - s * x).collect();
+                if pcm_num::all_finite(&cand) {
+                    let (loss, kl) = prob.evaluate(&cand)?;
+                    if loss.is_finite() && kl.is_finite() && loss < loss_before && kl <= cfg.max_kl
+                    {
+                        report.accepted = true;
+                        report.loss_after = loss;
+                        report.kl = kl;
+                        report.step_norm = scale * frac * norm(&cg.x);
+                        return Ok((report.clone(), Some(cand)));
+                    }
+                }
+                frac *= cfg.ls_ratio;
+            }
+            reject(
+                report.clone(),
+                format!("line search failed after {} trials", cfg.ls_steps),
+            )
+        })();
+        step?
+    };
+    if let Some(p) = new_params {
+        pol.params_mut().copy_from_slice(&p);
+    }
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests;

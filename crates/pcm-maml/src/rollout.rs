@@ -1,0 +1,180 @@
+//! Batched rollouts of the policy in a [`VecEnv`] and their conversion into training samples.
+//!
+//! One [`VecEnv`] of B arms, all on the same task, gives B trajectories of the fixed horizon H in
+//! H batched steps: at every step the policy runs once on the B observations (one forward pass of
+//! B rows). Trajectory-major storage: row `b·H + t` is arm b at step t.
+
+use crate::baseline::LinearBaseline;
+use crate::meta::Samples;
+use crate::policy::GaussianMlp;
+use crate::returns::{discounted_returns, gae, normalize};
+use crate::MamlError;
+use pcm_dynamics::{BatchDynamics, Position};
+use pcm_env::VecEnv;
+use pcm_num::Float;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// How actions are chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ActionMode {
+    /// Sample a ~ N(μ, σ²) with the given seed.
+    Sample(u64),
+    /// The mean action μ (deterministic evaluation).
+    Mean,
+}
+
+/// B trajectories of horizon H.
+#[derive(Debug, Clone)]
+pub struct Rollout {
+    /// Number of trajectories B.
+    pub n_traj: usize,
+    /// Horizon H.
+    pub horizon: usize,
+    /// Observation dimension.
+    pub obs_dim: usize,
+    /// Action dimension.
+    pub act_dim: usize,
+    /// Observations before each step, (B·H) × obs_dim.
+    pub obs: Vec<f64>,
+    /// Actions taken (unclipped policy outputs), (B·H) × act_dim.
+    pub actions: Vec<f64>,
+    /// Rewards, B·H.
+    pub rewards: Vec<f64>,
+    /// Measured tip positions after each step, B·H.
+    pub positions: Vec<Position>,
+    /// Commanded pressures after each step (kPa), B·H.
+    pub commands: Vec<pcm_dynamics::Pressures>,
+    /// Target of each trajectory, B.
+    pub targets: Vec<Position>,
+}
+
+/// splitmix64 finaliser: a well-mixed 64-bit value from `x`.
+pub fn mix64(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^ (x >> 31)
+}
+
+/// A seed derived from a base seed and a path of indices (iteration, task, phase, …), so that
+/// every random stream of a run depends only on the run's seed and its position in the run.
+pub fn derive_seed(seed: u64, path: &[u64]) -> u64 {
+    path.iter()
+        .fold(mix64(seed), |acc, &p| mix64(acc ^ mix64(p)))
+}
+
+impl Rollout {
+    /// Mean undiscounted return per trajectory.
+    pub fn mean_return(&self) -> f64 {
+        if self.n_traj == 0 {
+            return 0.0;
+        }
+        self.rewards.iter().sum::<f64>() / self.n_traj as f64
+    }
+
+    /// Final tip error x_H − x* of trajectory `b` (mm).
+    pub fn final_error(&self, b: usize) -> [f64; 3] {
+        let p = self.positions[b * self.horizon + self.horizon - 1];
+        let t = self.targets[b];
+        [p[0] - t[0], p[1] - t[1], p[2] - t[2]]
+    }
+
+    /// Training samples: discounted returns (γ), the linear baseline fitted on them, GAE(λ)
+    /// advantages normalised to zero mean and unit variance.
+    pub fn to_samples<T: Float>(&self, gamma: f64, lambda: f64) -> Result<Samples<T>, MamlError> {
+        let ret = discounted_returns(&self.rewards, self.horizon, gamma);
+        let base = LinearBaseline::fit(&self.obs, &ret, self.obs_dim, self.horizon)?;
+        let values = base.predict(&self.obs);
+        let mut adv = gae(&self.rewards, &values, self.horizon, gamma, lambda);
+        normalize(&mut adv);
+        if !adv.iter().all(|a| a.is_finite()) {
+            return Err(MamlError::NonFinite("advantages".into()));
+        }
+        let cv = |v: &[f64]| v.iter().map(|&x| T::from_f64(x)).collect::<Vec<T>>();
+        Ok(Samples {
+            n: self.n_traj * self.horizon,
+            obs: cv(&self.obs),
+            actions: cv(&self.actions),
+            adv: cv(&adv),
+        })
+    }
+}
+
+/// Run one episode on every arm of `env` with `pol`: reset all arms (arm b with seed
+/// `env_seed + b`), then H batched steps.
+pub fn rollout<B: BatchDynamics, T: Float>(
+    env: &mut VecEnv<B>,
+    pol: &GaussianMlp<T>,
+    env_seed: u64,
+    mode: ActionMode,
+) -> Result<Rollout, MamlError> {
+    let nb = env.len();
+    let d = env.obs_dim();
+    let k = pol.arch().act_dim;
+    let h = env.config().horizon;
+    if d != pol.arch().obs_dim {
+        return Err(MamlError::Shape {
+            what: "environment observation size vs policy input",
+            expected: pol.arch().obs_dim,
+            got: d,
+        });
+    }
+    if k != pcm_env::ACTION_DIM {
+        return Err(MamlError::Shape {
+            what: "policy action size vs environment",
+            expected: pcm_env::ACTION_DIM,
+            got: k,
+        });
+    }
+    let env_err = |e: pcm_env::EnvError| MamlError::Env(e.to_string());
+    let mut rng = match mode {
+        ActionMode::Sample(s) => Some(ChaCha8Rng::seed_from_u64(s)),
+        ActionMode::Mean => None,
+    };
+    let mut ob = vec![0.0; nb * d];
+    let mut rew = vec![0.0; nb];
+    env.reset_all(Some(env_seed), &mut ob).map_err(env_err)?;
+    let mut out = Rollout {
+        n_traj: nb,
+        horizon: h,
+        obs_dim: d,
+        act_dim: k,
+        obs: vec![0.0; nb * h * d],
+        actions: vec![0.0; nb * h * k],
+        rewards: vec![0.0; nb * h],
+        positions: vec![[0.0; 3]; nb * h],
+        commands: vec![[0.0; 6]; nb * h],
+        targets: env.targets().to_vec(),
+    };
+    let mut obs_t: Vec<T> = vec![T::ZERO; nb * d];
+    let mut act = vec![0.0; nb * k];
+    for t in 0..h {
+        for (o, &x) in obs_t.iter_mut().zip(&ob) {
+            *o = T::from_f64(x);
+        }
+        let fwd = pol.forward(&obs_t, nb)?;
+        let a_t = match rng.as_mut() {
+            Some(r) => pol.sample(&fwd, r),
+            None => fwd.mu.clone(),
+        };
+        for (a, &x) in act.iter_mut().zip(&a_t) {
+            *a = x.to_f64();
+        }
+        if !act.iter().all(|a| a.is_finite()) {
+            return Err(MamlError::NonFinite("policy action".into()));
+        }
+        for b in 0..nb {
+            let row = b * h + t;
+            out.obs[row * d..(row + 1) * d].copy_from_slice(&ob[b * d..(b + 1) * d]);
+            out.actions[row * k..(row + 1) * k].copy_from_slice(&act[b * k..(b + 1) * k]);
+        }
+        env.step_into(&act, &mut ob, &mut rew).map_err(env_err)?;
+        for b in 0..nb {
+            out.rewards[b * h + t] = rew[b];
+            out.positions[b * h + t] = env.positions()[b];
+            out.commands[b * h + t] = env.commands()[b];
+        }
+    }
+    Ok(out)
+}
