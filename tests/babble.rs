@@ -56,7 +56,10 @@ fn bad_input_is_a_clear_error_and_leaves_no_partial_file() {
     std::fs::write(d.join("unknown.toml"), "[twin]\nbogus_key = 1\n").unwrap();
     std::fs::write(d.join("range.toml"), "[twin]\np_max_kpa = -3\n").unwrap();
     let cases: [(&[&str], &str); 5] = [
-        (&["--samples", "0"], "--samples must be a positive number of samples, got 0"),
+        (
+            &["--samples", "0"],
+            "--samples must be a positive number of samples, got 0",
+        ),
         (&["--samples", "-5"], "got -5"),
         (&["--config", "unknown.toml"], "bogus_key"),
         (&["--config", "range.toml"], "p_max_kpa = -3"),
@@ -88,14 +91,33 @@ fn bad_input_is_a_clear_error_and_leaves_no_partial_file() {
 #[test]
 fn every_subcommand_has_help() {
     let dir = tempfile::tempdir().unwrap();
-    for sub in ["babble", "train-dynamics", "meta-train", "adapt", "run-hw", "inspect", "demo"] {
+    for sub in [
+        "babble",
+        "train-dynamics",
+        "meta-train",
+        "adapt",
+        "run-hw",
+        "inspect",
+        "demo",
+    ] {
         let out = pcm(dir.path()).args([sub, "--help"]).output().unwrap();
         assert!(out.status.success(), "{sub} --help");
-        assert!(String::from_utf8_lossy(&out.stdout).contains("Usage"), "{sub}");
+        assert!(
+            String::from_utf8_lossy(&out.stdout).contains("Usage"),
+            "{sub}"
+        );
     }
     let out = pcm(dir.path()).arg("--help").output().unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
-    for sub in ["babble", "train-dynamics", "meta-train", "adapt", "run-hw", "inspect", "demo"] {
+    for sub in [
+        "babble",
+        "train-dynamics",
+        "meta-train",
+        "adapt",
+        "run-hw",
+        "inspect",
+        "demo",
+    ] {
         assert!(text.contains(sub), "pcm --help lists {sub}");
     }
 }

@@ -8,7 +8,6 @@ use pcm_log::{secs_to_ns, CommandMsg, Logger, LoggerOptions, PositionMsg, Positi
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-
 /// Arguments of `pcm babble`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -69,17 +68,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     file.babble.validate()?;
     let mut twin = Twin::new(file.twin.clone())?;
     crate::paths::check_output_path(&args.out, "dataset")?;
-    let log_path = args.log.clone().unwrap_or_else(|| args.out.with_extension("mcap"));
+    let log_path = args
+        .log
+        .clone()
+        .unwrap_or_else(|| args.out.with_extension("mcap"));
     crate::paths::check_output_path(&log_path, "log")?;
     if log_path == args.out {
-        bail!("the log and the dataset would both be {}", args.out.display());
+        bail!(
+            "the log and the dataset would both be {}",
+            args.out.display()
+        );
     }
 
     let opts = LoggerOptions::default()
         .with_metadata("command", "babble")
         .with_metadata("seed", file.seed.to_string())
         .with_metadata("config", toml::to_string(&file).unwrap_or_default());
-    let mut log = Logger::create(&log_path, opts).with_context(|| format!("cannot create log {}", log_path.display()))?;
+    let mut log = Logger::create(&log_path, opts)
+        .with_context(|| format!("cannot create log {}", log_path.display()))?;
     let stop = pcm_log::ctrlc_flag()?;
     let bar = crate::progress::bar(file.babble.samples as u64, "babbling");
     let mut log_err = None;
@@ -99,7 +105,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if stop.load(std::sync::atomic::Ordering::Relaxed) {
         log.finish()?;
-        bail!("interrupted: no dataset written (the log {} holds what ran)", log_path.display());
+        bail!(
+            "interrupted: no dataset written (the log {} holds what ran)",
+            log_path.display()
+        );
     }
     ds.write_csv(&args.out)?;
     log.finish()?;
@@ -122,7 +131,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 fn print_summary(s: &Summary) {
     let c = &s.coverage;
-    println!("wrote {} samples ({:.0} s of babbling, seed {}) to {}", s.samples, s.duration_s, s.seed, s.out.display());
+    println!(
+        "wrote {} samples ({:.0} s of babbling, seed {}) to {}",
+        s.samples,
+        s.duration_s,
+        s.seed,
+        s.out.display()
+    );
     println!("log: {}", s.log.display());
     println!("coverage (mm):   min       max");
     for (a, name) in ["x", "y", "z"].iter().enumerate() {

@@ -18,7 +18,10 @@ fn twin_step(c: &mut Criterion) {
             for _ in 0..1000 {
                 k = k.wrapping_add(1);
                 let p = ((k % 7) as f64) * 85.0;
-                black_box(twin.step(black_box(&[p, 600.0 - p, 100.0, p, 50.0, 300.0])).unwrap());
+                black_box(
+                    twin.step(black_box(&[p, 600.0 - p, 100.0, p, 50.0, 300.0]))
+                        .unwrap(),
+                );
             }
         })
     });
