@@ -1,8 +1,30 @@
-//! Python binding of pcm.
+//! Python binding of pcm: the native module `pcm._pcm` behind the `pcm` package (maturin mixed
+//! layout, Python sources in `python/pcm/`).
+//!
+//! Classes: `ReachCore` and `VecCore` (the native cores of `pcm.ReachEnv` and
+//! `pcm.VecReachEnv`, which add the Gymnasium layer in Python), `Twin`, `TaskDistribution`, `Surrogate`.
+//! Every error on user input becomes a Python exception (`ValueError`, `TypeError`,
+//! `RuntimeError`), never a crash; batched work runs with the GIL released.
+
+mod backend;
+mod convert;
+mod env;
+mod surrogate;
+mod twin;
+
 use pyo3::prelude::*;
 
 /// The native core of the `pcm` Python package.
 #[pymodule]
-fn _pcm(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+fn _pcm(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<env::ReachCore>()?;
+    m.add_class::<env::VecCore>()?;
+    m.add_class::<twin::PyTwin>()?;
+    m.add_class::<twin::PyTaskDistribution>()?;
+    m.add_class::<surrogate::PySurrogate>()?;
+    m.add("PAPER_TASK_1", pcm_env::PAPER_TASK_1.target)?;
+    m.add("PAPER_TASK_2", pcm_env::PAPER_TASK_2.target)?;
+    m.add("HARDWARE_TASK", pcm_env::HARDWARE_TASK.target)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -1,0 +1,170 @@
+//! The dynamics an environment runs on, chosen by name: `"twin"` or the directory of a saved LSTM
+//! surrogate, behind one [`Dynamics`] type ([`AnyArm`]) and one [`BatchDynamics`] type
+//! ([`AnyBatch`]), so that callers (the Python binding, training, the CLI) write one code path.
+
+use std::path::{Path, PathBuf};
+
+use pcm_dynamics::surrogate::{Surrogate, SurrogateBatch};
+use pcm_dynamics::twin::{Twin, TwinConfig};
+use pcm_dynamics::{BatchDynamics, Dynamics, DynamicsError, Position, Pressures};
+
+use crate::error::EnvError;
+use crate::par::ParBatch;
+
+/// A loaded backend: the twin (with its configuration) or a surrogate, plus the twin
+/// configuration that defines the reachable workspace for task sampling (a surrogate imitates
+/// that twin).
+#[derive(Debug, Clone)]
+pub enum DynamicsSource {
+    /// The physics twin.
+    Twin(TwinConfig),
+    /// An LSTM surrogate loaded from `dir`; `workspace` is the twin used for reachability.
+    Surrogate {
+        /// The loaded model (one arm, settled at rest).
+        model: Box<Surrogate>,
+        /// Where it was loaded from.
+        dir: PathBuf,
+        /// The twin configuration used as the workspace model.
+        workspace: TwinConfig,
+    },
+}
+
+impl DynamicsSource {
+    /// Open `name`: `"twin"` → the twin with configuration `twin`; anything else is the
+    /// directory of a saved surrogate (`surrogate.safetensors` + `surrogate.json`), with `twin`
+    /// as its workspace model. The twin configuration is validated either way.
+    pub fn open(name: &str, twin: TwinConfig) -> Result<Self, EnvError> {
+        twin.validate()?;
+        if name == "twin" {
+            return Ok(Self::Twin(twin));
+        }
+        let dir = PathBuf::from(name);
+        let model = Surrogate::load(&dir)?;
+        Ok(Self::Surrogate {
+            model: Box::new(model),
+            dir,
+            workspace: twin,
+        })
+    }
+
+    /// The twin configuration that defines the reachable workspace.
+    pub fn workspace(&self) -> &TwinConfig {
+        match self {
+            Self::Twin(c) => c,
+            Self::Surrogate { workspace, .. } => workspace,
+        }
+    }
+
+    /// The surrogate directory, if this is a surrogate.
+    pub fn surrogate_dir(&self) -> Option<&Path> {
+        match self {
+            Self::Twin(_) => None,
+            Self::Surrogate { dir, .. } => Some(dir),
+        }
+    }
+
+    /// A short description for logs: `twin` or `surrogate DIR`.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Twin(_) => "twin".into(),
+            Self::Surrogate { dir, .. } => format!("surrogate {}", dir.display()),
+        }
+    }
+
+    /// One arm.
+    pub fn arm(&self) -> Result<AnyArm, EnvError> {
+        match self {
+            Self::Twin(c) => Ok(AnyArm::Twin(Twin::new(c.clone())?)),
+            Self::Surrogate { model, .. } => Ok(AnyArm::Surrogate((**model).clone())),
+        }
+    }
+
+    /// `n` arms stepped together: twins in parallel chunks ([`ParBatch`]) or the surrogate's
+    /// native batch (one forward pass for all arms).
+    pub fn batch(&self, n: usize) -> Result<AnyBatch, EnvError> {
+        match self {
+            Self::Twin(c) => Ok(AnyBatch::Twin(ParBatch::new(Twin::new(c.clone())?, n))),
+            Self::Surrogate { model, .. } => Ok(AnyBatch::Surrogate(Box::new(model.batch(n)))),
+        }
+    }
+}
+
+/// One arm: the physics twin or the LSTM surrogate.
+// One value per environment, stepped in the hot loop: kept inline rather than boxed.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+pub enum AnyArm {
+    /// The physics twin.
+    Twin(Twin),
+    /// The LSTM surrogate.
+    Surrogate(Surrogate),
+}
+
+macro_rules! each_arm {
+    ($self:expr, $a:ident => $e:expr) => {
+        match $self {
+            AnyArm::Twin($a) => $e,
+            AnyArm::Surrogate($a) => $e,
+        }
+    };
+}
+
+impl Dynamics for AnyArm {
+    fn dt(&self) -> f64 {
+        each_arm!(self, a => a.dt())
+    }
+    fn p_max(&self) -> f64 {
+        each_arm!(self, a => a.p_max())
+    }
+    fn reset(&mut self, pressures: &Pressures, seed: u64) -> Result<Position, DynamicsError> {
+        each_arm!(self, a => a.reset(pressures, seed))
+    }
+    fn step(&mut self, command: &Pressures) -> Result<Position, DynamicsError> {
+        each_arm!(self, a => a.step(command))
+    }
+}
+
+/// B arms stepped together: twins in parallel chunks, or the surrogate's batched forward pass.
+#[derive(Debug, Clone)]
+pub enum AnyBatch {
+    /// Twins, stepped in parallel chunks over rayon.
+    Twin(ParBatch<Twin>),
+    /// The surrogate's native batch (one matrix product per gate block per step).
+    Surrogate(Box<SurrogateBatch>),
+}
+
+macro_rules! each_batch {
+    ($self:expr, $b:ident => $e:expr) => {
+        match $self {
+            AnyBatch::Twin($b) => $e,
+            AnyBatch::Surrogate($b) => $e,
+        }
+    };
+}
+
+impl BatchDynamics for AnyBatch {
+    fn len(&self) -> usize {
+        each_batch!(self, b => b.len())
+    }
+    fn dt(&self) -> f64 {
+        each_batch!(self, b => b.dt())
+    }
+    fn p_max(&self) -> f64 {
+        each_batch!(self, b => b.p_max())
+    }
+    fn reset_arm(
+        &mut self,
+        arm: usize,
+        pressures: &Pressures,
+        seed: u64,
+    ) -> Result<Position, DynamicsError> {
+        each_batch!(self, b => b.reset_arm(arm, pressures, seed))
+    }
+    fn step_all(
+        &mut self,
+        commands: &[Pressures],
+        positions: &mut [Position],
+    ) -> Result<(), DynamicsError> {
+        each_batch!(self, b => b.step_all(commands, positions))
+    }
+}

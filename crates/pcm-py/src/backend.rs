@@ -1,0 +1,42 @@
+//! Resolving the `dynamics` and `twin_config` arguments of the Python constructors into a
+//! [`pcm_env::DynamicsSource`] (the twin or a saved LSTM surrogate).
+
+use std::path::Path;
+
+use pcm_dynamics::twin::TwinConfig;
+use pcm_env::DynamicsSource;
+use pyo3::exceptions::{PyFileNotFoundError, PyValueError};
+use pyo3::prelude::*;
+
+use crate::convert::env_err;
+
+/// Parse a twin configuration from JSON text (the Python dict went through `json.dumps`);
+/// unknown fields and out-of-range values are a `ValueError` naming the field.
+pub fn twin_config(json: Option<&str>) -> PyResult<TwinConfig> {
+    let cfg: TwinConfig = match json {
+        None => TwinConfig::default(),
+        Some(text) => serde_json::from_str(text)
+            .map_err(|e| PyValueError::new_err(format!("twin_config: {e}")))?,
+    };
+    cfg.validate()
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(cfg)
+}
+
+/// Resolve the `dynamics` argument: `"twin"` or the directory of a saved surrogate (loaded with
+/// the GIL released). A missing directory is a `FileNotFoundError`, a bad model a `ValueError`.
+pub fn source(
+    py: Python<'_>,
+    dynamics: &str,
+    twin_config_json: Option<&str>,
+) -> PyResult<DynamicsSource> {
+    let cfg = twin_config(twin_config_json)?;
+    if dynamics != "twin" && !Path::new(dynamics).is_dir() {
+        return Err(PyFileNotFoundError::new_err(format!(
+            "dynamics = {dynamics:?}: expected \"twin\" or the directory of a saved LSTM surrogate \
+             (surrogate.safetensors + surrogate.json), and no such directory exists"
+        )));
+    }
+    py.detach(|| DynamicsSource::open(dynamics, cfg))
+        .map_err(env_err)
+}
