@@ -1,5 +1,6 @@
 //! Reaching tasks (a target position) and the task distribution p(T) of SPEC §6.
 
+use pcm_dynamics::babble::TASK_BOX_MM;
 use pcm_dynamics::ik::{is_reachable, REACH_TOLERANCE_MM};
 use pcm_dynamics::twin::TwinConfig;
 use pcm_dynamics::Position;
@@ -37,7 +38,7 @@ pub const HARDWARE_TASK: Task = Task::new([40.0, 80.0, 740.0]);
 /// The task distribution p(T): targets uniform over an axis-aligned box, keeping only those the
 /// twin reaches statically ([`pcm_dynamics::ik::is_reachable`] within `tolerance_mm`).
 ///
-/// Defaults are the paper's ranges: x ∈ [−200, 200], y ∈ [−200, 200], z ∈ [630, 830] mm,
+/// Defaults are the paper's ranges ([`TASK_BOX_MM`]): x ∈ [−200, 200], y ∈ [−200, 200], z ∈ [630, 830] mm,
 /// tolerance 0.5 mm. Sampling is seeded and deterministic (the same seed gives the same tasks,
 /// independent of the number of threads).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -58,9 +59,9 @@ pub struct TaskDistribution {
 impl Default for TaskDistribution {
     fn default() -> Self {
         Self {
-            x_mm: [-200.0, 200.0],
-            y_mm: [-200.0, 200.0],
-            z_mm: [630.0, 830.0],
+            x_mm: TASK_BOX_MM[0],
+            y_mm: TASK_BOX_MM[1],
+            z_mm: TASK_BOX_MM[2],
             tolerance_mm: REACH_TOLERANCE_MM,
             max_draws_per_task: 1000,
         }
