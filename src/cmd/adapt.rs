@@ -4,8 +4,9 @@
 //! per-update metrics and the final evaluation episode, and optionally the adapted policy.
 
 use anyhow::{bail, Context};
+use pcm_dynamics::twin::TwinConfig;
+use pcm_env::DynamicsSource;
 use pcm_env::{EnvConfig, Task, VecEnv};
-use pcm_maml::backend::{Backend, DynamicsSpec};
 use pcm_maml::checkpoint::{self, PolicyMeta};
 use pcm_maml::{AdaptConfig, AdaptSummary, GaussianMlp, MamlConfig, Optimizer, UpdateRecord};
 use std::path::{Path, PathBuf};
@@ -89,7 +90,7 @@ pub fn load_init(
 
 /// Adapt `pol` to `target` on `backend` with `cfg`; `on_update` sees each record.
 pub fn adapt_on(
-    backend: &Backend,
+    backend: &DynamicsSource,
     pol: &mut GaussianMlp<f32>,
     env_cfg: EnvConfig,
     target: [f64; 3],
@@ -185,8 +186,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         };
     }
     cfg.validate()?;
-    let backend = Backend::open(DynamicsSpec::parse(&args.dynamics))?;
-    if !pcm_dynamics::ik::is_reachable(backend.twin_config(), &target, 0.5) {
+    let backend = DynamicsSource::open(&args.dynamics, TwinConfig::default())?;
+    if !pcm_dynamics::ik::is_reachable(backend.workspace(), &target, 0.5) {
         eprintln!(
             "warning: target {target:?} mm is not statically reachable by the twin (IK residual > 0.5 mm)"
         );
@@ -210,7 +211,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             target[0],
             target[1],
             target[2],
-            backend.spec().describe(),
+            backend.describe(),
             cfg.updates,
             cfg.trajectories
         );
@@ -236,7 +237,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &summary,
         &[
             ("init", args.init.clone()),
-            ("dynamics", backend.spec().describe()),
+            ("dynamics", backend.describe()),
             ("config", serde_json::to_string(&cfg)?),
         ],
     )?;

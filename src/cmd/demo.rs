@@ -18,8 +18,9 @@ use anyhow::Context;
 use pcm_dynamics::babble::{babble, BabbleConfig};
 use pcm_dynamics::surrogate::{self as sur, TrainConfig};
 use pcm_dynamics::twin::Twin;
+use pcm_dynamics::twin::TwinConfig;
+use pcm_env::DynamicsSource;
 use pcm_env::{Task, VecEnv, PAPER_TASK_1, PAPER_TASK_2};
-use pcm_maml::backend::{Backend, DynamicsSpec};
 use pcm_maml::{AdaptConfig, AdaptSummary, GaussianMlp, MamlConfig, Trainer};
 use plot::{line_chart, Series};
 use serde::Serialize;
@@ -271,7 +272,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
     // 2. The LSTM surrogate (or the twin itself).
     let (spec, val_rmse) = match args.train_on.as_str() {
-        "twin" => (DynamicsSpec::parse("twin"), None),
+        "twin" => (DynamicsSource::open("twin", TwinConfig::default())?, None),
         "surrogate" => {
             eprintln!(
                 "[2/4] training the LSTM surrogate ({} epochs)",
@@ -312,13 +313,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let sdir = dir.join("surrogate");
             sur::Surrogate::new(outcome.model).save(&sdir)?;
             (
-                DynamicsSpec::Surrogate(sdir),
+                DynamicsSource::open(&sdir.to_string_lossy(), TwinConfig::default())?,
                 Some(outcome.val_metrics.rmse_mm),
             )
         }
         other => anyhow::bail!("--train-on {other:?}: expected `surrogate` or `twin`"),
     };
-    let backend = Backend::open(spec)?;
+    let backend = spec;
 
     // 3. Meta-training.
     let mut mcfg = p.meta.clone();
@@ -327,14 +328,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     eprintln!(
         "[3/4] meta-training on {}: {} iterations × {} tasks",
-        backend.spec().describe(),
+        backend.describe(),
         mcfg.iterations,
         mcfg.meta_batch
     );
     let meta_dir = dir.join("meta");
     std::fs::create_dir_all(&meta_dir)?;
     let env_cfg = mcfg.env;
-    let mut trainer = Trainer::new(mcfg, backend.twin_config().clone(), |n| backend.batch(n))?;
+    let mut trainer = Trainer::new(mcfg, backend.workspace().clone(), |n| Ok(backend.batch(n)?))?;
     let t_meta = std::time::Instant::now();
     super::meta_train::train_with_progress(&mut trainer, &meta_dir, args.quiet, "meta-train")?;
     let meta_train_s = t_meta.elapsed().as_secs_f64();
@@ -347,7 +348,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         alpha: trainer.config().alpha,
         ..AdaptConfig::default()
     };
-    let twin_backend = Backend::open(DynamicsSpec::parse("twin"))?;
+    let twin_backend = DynamicsSource::open("twin", TwinConfig::default())?;
     let mut rows = Vec::new();
     for (tag, task) in [("task1", PAPER_TASK_1), ("task2", PAPER_TASK_2)] {
         let mut results = Vec::new();
@@ -366,10 +367,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             super::adapt::write_log(
                 &dir.join(format!("adapt-{tag}-{init}.mcap")),
                 &s,
-                &[
-                    ("init", init.to_string()),
-                    ("dynamics", backend.spec().describe()),
-                ],
+                &[("init", init.to_string()), ("dynamics", backend.describe())],
             )?;
             let mut twin_env =
                 VecEnv::new(twin_backend.batch(1)?, env_cfg, &[Task::new(task.target)])?;
@@ -395,7 +393,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let summary = Summary {
         preset: args.preset.clone(),
         seed: args.seed,
-        dynamics: backend.spec().describe(),
+        dynamics: backend.describe(),
         surrogate_val_rmse_mm: val_rmse,
         meta_iterations: trainer.iteration(),
         meta_train_s,

@@ -5,7 +5,8 @@
 //! segment, `train-NNNNN.mcap` (NNNNN = first iteration of the segment), with `/train/metrics`.
 
 use anyhow::{bail, Context};
-use pcm_maml::backend::{Backend, DynamicsSpec};
+use pcm_dynamics::twin::TwinConfig;
+use pcm_env::DynamicsSource;
 use pcm_maml::checkpoint::WEIGHTS_FILE;
 use pcm_maml::{run_training, IterationMetrics, MamlConfig, MamlError, Trainer};
 use std::path::{Path, PathBuf};
@@ -126,8 +127,8 @@ pub fn train_with_progress<B: pcm_dynamics::BatchDynamics>(
 
 /// Run the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let backend = Backend::open(DynamicsSpec::parse(&args.dynamics))?;
-    let make = |n: usize| -> Result<_, MamlError> { backend.batch(n) };
+    let backend = DynamicsSource::open(&args.dynamics, TwinConfig::default())?;
+    let make = |n: usize| -> Result<_, MamlError> { Ok(backend.batch(n)?) };
     let mut trainer = if args.resume {
         if args.config.is_some()
             || args.seed.is_some()
@@ -139,7 +140,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Trainer::resume(
             &args.out,
             args.iterations,
-            backend.twin_config().clone(),
+            backend.workspace().clone(),
             make,
         )
         .with_context(|| format!("cannot resume from {}", args.out.display()))?
@@ -163,14 +164,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         cfg.first_order |= args.first_order;
         std::fs::create_dir_all(&args.out)
             .with_context(|| format!("cannot create {}", args.out.display()))?;
-        Trainer::new(cfg, backend.twin_config().clone(), make)?
+        Trainer::new(cfg, backend.workspace().clone(), make)?
     };
     let t0 = std::time::Instant::now();
     train_with_progress(&mut trainer, &args.out, args.quiet, "meta-train")?;
     println!(
         "meta-trained {} iterations on {} in {:.1} s: policy in {}",
         trainer.iteration(),
-        backend.spec().describe(),
+        backend.describe(),
         t0.elapsed().as_secs_f64(),
         args.out.join(WEIGHTS_FILE).display()
     );

@@ -44,3 +44,9 @@ pub enum MamlError {
         source: std::io::Error,
     },
 }
+
+impl From<pcm_env::EnvError> for MamlError {
+    fn from(e: pcm_env::EnvError) -> Self {
+        MamlError::Env(e.to_string())
+    }
+}

@@ -19,7 +19,6 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod adapt;
-pub mod backend;
 pub mod baseline;
 pub mod cg;
 pub mod checkpoint;
