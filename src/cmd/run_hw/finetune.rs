@@ -1,0 +1,207 @@
+//! `pcm run-hw finetune`: REINFORCE adaptation of a policy on hardware episodes (the paper's
+//! sim-to-real step, section 5). One physical arm runs the trajectories one after another; each
+//! update pools them into one batch (returns, linear baseline, normalised GAE advantages, as
+//! `pcm adapt` does) and takes a gradient step θ ← θ − α ∇L_in(θ) with the meta-training inner
+//! step size α.
+
+use super::control::{env_config, parse_target};
+use super::session::{configure_and_arm, open};
+use super::Common;
+use anyhow::{bail, Context};
+use pcm_dynamics::Batch;
+use pcm_env::{Task, VecEnv};
+use pcm_hw::watched::Watched;
+use pcm_log::{EpisodeMsg, TargetMsg};
+use pcm_maml::meta::{inner_eval, sgd_params};
+use pcm_maml::rollout::{derive_seed, rollout, ActionMode, Rollout};
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Arguments of `pcm run-hw finetune`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    common: Common,
+    /// Policy directory or file to start from.
+    #[arg(long, value_name = "DIR")]
+    policy: PathBuf,
+    /// Target position x,y,z in mm.
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_target, allow_hyphen_values = true)]
+    target: [f64; 3],
+    /// Directory for the fine-tuned policy.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Number of updates.
+    #[arg(long, default_value_t = 10)]
+    updates: usize,
+    /// Trajectories per update (run one after another on the arm).
+    #[arg(long, default_value_t = 20)]
+    trajectories: usize,
+    /// Gradient step α [default: the meta-training inner step of `pcm adapt`].
+    #[arg(long)]
+    alpha: Option<f64>,
+    /// Seed of the exploration noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// Pool single-trajectory rollouts into one batch.
+fn pool(parts: &[Rollout]) -> Option<Rollout> {
+    let first = parts.first()?;
+    let mut all = Rollout {
+        n_traj: 0,
+        horizon: first.horizon,
+        obs_dim: first.obs_dim,
+        act_dim: first.act_dim,
+        obs: Vec::new(),
+        actions: Vec::new(),
+        rewards: Vec::new(),
+        positions: Vec::new(),
+        commands: Vec::new(),
+        targets: Vec::new(),
+    };
+    for p in parts {
+        all.n_traj += p.n_traj;
+        all.obs.extend(&p.obs);
+        all.actions.extend(&p.actions);
+        all.rewards.extend(&p.rewards);
+        all.positions.extend(&p.positions);
+        all.commands.extend(&p.commands);
+        all.targets.extend(&p.targets);
+    }
+    Some(all)
+}
+
+/// Run `pcm run-hw finetune`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let defaults = pcm_maml::AdaptConfig::default();
+    let alpha = args.alpha.unwrap_or(defaults.alpha);
+    if !(alpha.is_finite() && alpha > 0.0) {
+        bail!("--alpha must be a finite step > 0, got {alpha}");
+    }
+    if args.trajectories < 2 {
+        bail!(
+            "--trajectories must be at least 2 (the baseline needs them), got {}",
+            args.trajectories
+        );
+    }
+    let (mut pol, meta) = pcm_maml::checkpoint::load(&args.policy)
+        .with_context(|| format!("loading the policy {}", args.policy.display()))?;
+    let env_cfg = env_config(&meta)?;
+    let (_cfg, mut dev, path) = open(&args.common, "finetune")?;
+    configure_and_arm(&mut dev, Duration::from_secs(2))?;
+    let t = dev.t_ns();
+    if let Some(log) = dev.logger() {
+        log.target(t, &TargetMsg::new(args.target))?;
+    }
+    let arms = Batch {
+        arms: vec![Watched::new(dev)?],
+    };
+    let mut env = VecEnv::new(arms, env_cfg, &[Task::new(args.target)])?;
+    let dev_log =
+        |env: &VecEnv<Batch<Watched>>,
+         f: &mut dyn FnMut(&mut pcm_log::Logger, u64) -> Result<(), pcm_log::LogError>| {
+            env.dynamics().arms[0].with(|d| {
+                let t = d.t_ns();
+                d.logger().map(|l| f(l, t)).transpose()
+            })
+        };
+    let mut history = Vec::new();
+    let mut failure = None;
+    for u in 0..=args.updates {
+        let mut parts = Vec::with_capacity(args.trajectories);
+        for k in 0..args.trajectories {
+            let noise = derive_seed(args.seed, &[u as u64, k as u64]);
+            match rollout(&mut env, &pol, noise, ActionMode::Sample(noise)) {
+                Ok(r) => parts.push(r),
+                Err(e) => {
+                    failure = Some(format!("update {u}, trajectory {k}: {e}"));
+                    break;
+                }
+            }
+        }
+        if failure.is_some() {
+            break;
+        }
+        let eval = match rollout(&mut env, &pol, args.seed, ActionMode::Mean) {
+            Ok(r) => r,
+            Err(e) => {
+                failure = Some(format!("evaluation after update {u}: {e}"));
+                break;
+            }
+        };
+        let Some(batch) = pool(&parts) else { break };
+        let err = eval.final_error(0);
+        let dist = err.iter().map(|e| e * e).sum::<f64>().sqrt();
+        let sampled = batch.mean_return();
+        let msg = EpisodeMsg {
+            episode: u as u64,
+            task: None,
+            steps: env_cfg.horizon as u64,
+            ret: eval.mean_return(),
+            final_distance_mm: Some(dist),
+            final_error_mm: Some(err),
+        };
+        dev_log(&env, &mut |l, t| {
+            l.episode(t, &msg)?;
+            l.metrics(
+                t,
+                "run-hw finetune",
+                u as u64,
+                &[("sampled_return", sampled), ("final_distance_mm", dist)],
+            )
+        })?;
+        if !args.common.json {
+            println!("update {u:>3}: sampled return {sampled:.4}, final error {err:.2?} mm ({dist:.2} mm)");
+        }
+        history.push(serde_json::json!({"update": u, "sampled_return": sampled, "final_error_mm": err, "final_distance_mm": dist}));
+        if u == args.updates {
+            break;
+        }
+        let samples = batch.to_samples::<f32>(defaults.gamma, defaults.gae_lambda)?;
+        let inner = inner_eval(&pol, &samples)?;
+        if inner.loss.is_finite() && inner.grad.iter().all(|g| g.is_finite()) {
+            let p = sgd_params(pol.params(), &inner.grad, alpha);
+            pol.params_mut().copy_from_slice(&p);
+        }
+    }
+    let log = env.dynamics().arms[0].with(|d| {
+        d.disarm();
+        d.take_logger()
+    });
+    drop(env);
+    if let Some(mut l) = log {
+        l.finish()?;
+    }
+    if let Some(f) = failure {
+        bail!("fine-tuning stopped, nothing saved: {f}");
+    }
+    let out_meta = pcm_maml::checkpoint::PolicyMeta::new(
+        pol.arch().clone(),
+        0,
+        args.seed,
+        serde_json::json!({
+            "finetuned_on": "hardware",
+            "from": args.policy,
+            "target_mm": args.target,
+            "updates": args.updates,
+            "trajectories": args.trajectories,
+            "alpha": alpha,
+            "env": env_cfg,
+        }),
+    );
+    pcm_maml::checkpoint::save(&args.out, &pol, &out_meta)?;
+    if args.common.json {
+        println!(
+            "{}",
+            serde_json::json!({"out": args.out, "log": path, "updates": history})
+        );
+    } else {
+        println!(
+            "fine-tuned policy → {} (log {})",
+            args.out.display(),
+            path.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,480 @@
+//! End-to-end tests of `pcm run-hw` against `pcm run-hw emulate`, over a real pseudo-terminal
+//! and loopback UDP: check, babble (a training set for `pcm train-dynamics`), control with a
+//! policy file, a fault
+//! through the binary, and Ctrl-C. The emulator's record of every set-point frame it received is
+//! checked independently: nothing outside [min, max], no change beyond the slew limit (the safe
+//! frame excepted).
+
+use assert_cmd::Command;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+const MAX_KPA: f64 = 450.0;
+const SLEW_KPA: f64 = 40.0;
+
+fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A hardware config for fast tests: 20 ms period, short timeouts, a free tracker port.
+fn write_config(dir: &Path) -> PathBuf {
+    let port = free_udp_port();
+    let text = format!(
+        r#"
+[bus]
+request_timeout_ms = 30
+retries = 2
+
+[limits]
+max_kpa = [{MAX_KPA}, {MAX_KPA}, {MAX_KPA}, {MAX_KPA}, {MAX_KPA}, {MAX_KPA}]
+slew_kpa_per_cycle = {SLEW_KPA}
+
+[watchdog]
+tracker_stale_ms = 200
+readback_tolerance_kpa = 400.0
+
+[module_watchdog]
+timeout_ms = 200
+
+[tracker]
+bind = "127.0.0.1:{port}"
+
+[control]
+period_ms = 20.0
+settle_periods = 2
+"#
+    );
+    let path = dir.join("hw.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+struct Emu {
+    child: Child,
+    /// Kept open: the emulator prints its summary here when it stops.
+    _stdout: BufReader<std::process::ChildStdout>,
+    pty: String,
+    record: PathBuf,
+}
+
+impl Drop for Emu {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn pcm_bin() -> PathBuf {
+    assert_cmd::cargo::cargo_bin("pcm")
+}
+
+fn start_emulator(dir: &Path, cfg: &Path, extra: &[&str]) -> Emu {
+    let record = dir.join(format!("rec-{}.jsonl", extra.len()));
+    let mut child = std::process::Command::new(pcm_bin())
+        .current_dir(dir)
+        .args(["run-hw", "emulate", "--config"])
+        .arg(cfg)
+        .arg("--record")
+        .arg(&record)
+        .args(["--duration-s", "60", "--log", "emu.mcap"])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let mut line = String::new();
+    let mut reader = BufReader::new(stdout);
+    reader.read_line(&mut line).unwrap();
+    let pty = line
+        .strip_prefix("pty: ")
+        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+        .trim()
+        .to_owned();
+    Emu {
+        child,
+        _stdout: reader,
+        pty,
+        record,
+    }
+}
+
+fn run_hw(dir: &Path, cfg: &Path, emu: &Emu, args: &[&str]) -> Command {
+    let mut cmd = Command::cargo_bin("pcm").unwrap();
+    cmd.current_dir(dir)
+        .arg("run-hw")
+        .args(args)
+        .arg("--config")
+        .arg(cfg)
+        .args(["--port", &emu.pty])
+        .timeout(Duration::from_secs(60));
+    cmd
+}
+
+/// The emulator's record, checked against the limits written in the config above.
+fn check_record(path: &Path) -> Vec<[u16; 6]> {
+    // counts = kPa · 10000/600 (the default scaling).
+    let cpk = 10_000.0 / 600.0;
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut frames = Vec::new();
+    for line in text.lines() {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        let regs: Vec<u16> = v["registers"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_u64().unwrap() as u16)
+            .collect();
+        frames.push(<[u16; 6]>::try_from(regs).unwrap());
+    }
+    let mut prev = [0u16; 6];
+    for f in &frames {
+        if *f != [0; 6] {
+            for i in 0..6 {
+                let kpa = f64::from(f[i]) / cpk;
+                let step = (f64::from(f[i]) - f64::from(prev[i])).abs() / cpk;
+                assert!(kpa <= MAX_KPA + 1e-9, "channel {i} at {kpa} kPa");
+                assert!(step <= SLEW_KPA + 1e-9, "channel {i} stepped {step} kPa");
+            }
+        }
+        prev = *f;
+    }
+    frames
+}
+
+fn safety_reasons(log: &Path) -> Vec<(String, String)> {
+    let file = pcm_log::LogFile::open(log).unwrap();
+    file.messages()
+        .filter_map(|m| m.ok())
+        .filter(|m| m.topic() == "/pcm/safety")
+        .map(|m| {
+            let v = m.json().unwrap();
+            (
+                v["kind"].as_str().unwrap().to_owned(),
+                v["reason"].as_str().unwrap().to_owned(),
+            )
+        })
+        .collect()
+}
+
+fn wait_for_frames(record: &Path, n: usize) {
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(5) {
+        let count = std::fs::read_to_string(record).map_or(0, |t| t.lines().count());
+        if count >= n {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Wait (up to 5 s) until the emulator has written a vent frame as the last record line.
+fn wait_for_vented(record: &Path) {
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(5) {
+        let text = std::fs::read_to_string(record).unwrap_or_default();
+        if text
+            .lines()
+            .last()
+            .is_some_and(|l| l.contains("[0,0,0,0,0,0]"))
+        {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn check_babble_and_control_against_the_emulator() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg = write_config(d);
+    let emu = start_emulator(d, &cfg, &[]);
+
+    let out = run_hw(d, &cfg, &emu, &["check", "--json", "--log", "check.mcap"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["setpoints_kpa"].as_array().unwrap().len(), 6);
+    assert_eq!(v["pressures_kpa"][0].as_f64().unwrap(), 0.0);
+    assert!(v["position_mm"][2].as_f64().unwrap() > 800.0);
+
+    run_hw(
+        d,
+        &cfg,
+        &emu,
+        &[
+            "babble",
+            "--samples",
+            "120",
+            "--seed",
+            "3",
+            "--out",
+            "b.csv",
+            "--log",
+            "b.mcap",
+        ],
+    )
+    .assert()
+    .success();
+    let ds = pcm_dynamics::dataset::Dataset::read_csv(&d.join("b.csv")).unwrap();
+    assert_eq!(ds.len(), 120);
+    assert!(ds.u.iter().flatten().all(|p| (0.0..=MAX_KPA).contains(p)));
+    assert!(ds.x.iter().flatten().all(|v| v.is_finite()));
+    let log = pcm_log::LogFile::open(d.join("b.mcap")).unwrap();
+    let summary = log.summary().unwrap();
+    for topic in [
+        "/pcm/command",
+        "/pcm/pressure",
+        "/pcm/position",
+        "/hw/raw",
+        "/pcm/safety",
+    ] {
+        assert!(
+            summary.channel(topic).is_some_and(|c| c.messages > 0),
+            "{topic} missing in the babble log"
+        );
+    }
+
+    // The hardware babble log is a training set as it is.
+    std::fs::write(d.join("td.toml"), "[train]\nhidden = 8\nbatch_size = 16\n").unwrap();
+    let out = Command::cargo_bin("pcm")
+        .unwrap()
+        .current_dir(d)
+        .args([
+            "train-dynamics",
+            "--data",
+            "b.csv",
+            "--out",
+            "model",
+            "--epochs",
+            "1",
+        ])
+        .args(["--threads", "1", "--config", "td.toml", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["train"]["windows"].as_u64().unwrap() > 50);
+    assert!(d.join("model/surrogate.safetensors").exists());
+
+    // A small random policy, saved as pcm-maml writes policies.
+    let arch = pcm_maml::Arch {
+        obs_dim: 6,
+        hidden: vec![8],
+        act_dim: 6,
+    };
+    let pol = pcm_maml::GaussianMlp::<f32>::init(arch.clone(), -1.0, 5).unwrap();
+    let meta = pcm_maml::checkpoint::PolicyMeta::new(arch, 0, 5, serde_json::Value::Null);
+    pcm_maml::checkpoint::save(&d.join("policy"), &pol, &meta).unwrap();
+    let out = run_hw(
+        d,
+        &cfg,
+        &emu,
+        &[
+            "control", "--policy", "policy", "--target", "0,80,740", "--json", "--log", "c.mcap",
+        ],
+    )
+    .output()
+    .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["episodes"][0]["final_distance_mm"]
+        .as_f64()
+        .unwrap()
+        .is_finite());
+    assert!(v["stopped"].is_null());
+
+    // Fine-tuning on the (emulated) arm: trajectories one after another, one update.
+    let out = run_hw(
+        d,
+        &cfg,
+        &emu,
+        &[
+            "finetune",
+            "--policy",
+            "policy",
+            "--target",
+            "0,80,740",
+            "--out",
+            "ft",
+            "--updates",
+            "1",
+            "--trajectories",
+            "3",
+            "--json",
+            "--log",
+            "f.mcap",
+        ],
+    )
+    .output()
+    .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["updates"].as_array().unwrap().len(), 2);
+    let (tuned, _) = pcm_maml::checkpoint::load(&d.join("ft")).unwrap();
+    assert_ne!(tuned.params(), pol.params());
+
+    // Every run ended vented; nothing out of bounds was ever written.
+    wait_for_vented(&emu.record);
+    let frames = check_record(&emu.record);
+    assert!(frames.len() > 120);
+    assert_eq!(*frames.last().unwrap(), [0; 6]);
+}
+
+#[test]
+fn a_silent_link_faults_vents_and_is_logged() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg = write_config(d);
+    let emu = start_emulator(d, &cfg, &["--fault-after-s", "1.0", "--drop"]);
+    let out = run_hw(
+        d,
+        &cfg,
+        &emu,
+        &[
+            "babble",
+            "--samples",
+            "2000",
+            "--out",
+            "b.csv",
+            "--log",
+            "b.mcap",
+        ],
+    )
+    .output()
+    .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("link") && err.contains("no valid reply"),
+        "{err}"
+    );
+    assert!(!d.join("b.csv").exists());
+    let reasons = safety_reasons(&d.join("b.mcap"));
+    assert!(
+        reasons
+            .iter()
+            .any(|(k, r)| k == "fault" && r.starts_with("link:")),
+        "{reasons:?}"
+    );
+    check_record(&emu.record);
+}
+
+#[test]
+fn ctrl_c_vents_and_is_logged() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg = write_config(d);
+    let emu = start_emulator(d, &cfg, &[]);
+    let mut child = std::process::Command::new(pcm_bin())
+        .current_dir(d)
+        .args([
+            "run-hw",
+            "babble",
+            "--samples",
+            "5000",
+            "--out",
+            "b.csv",
+            "--log",
+            "b.mcap",
+        ])
+        .arg("--config")
+        .arg(&cfg)
+        .args(["--port", &emu.pty])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Let it babble for a while, then interrupt.
+    wait_for_frames(&emu.record, 30);
+    let status = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let start = Instant::now();
+    let code = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "babble did not stop"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(!code.success());
+    let reasons = safety_reasons(&d.join("b.mcap"));
+    assert!(
+        reasons
+            .iter()
+            .any(|(k, r)| k == "fault" && r.starts_with("interrupted")),
+        "{reasons:?}"
+    );
+    assert!(
+        reasons
+            .iter()
+            .any(|(_, r)| r.contains("verified by read-back")),
+        "{reasons:?}"
+    );
+    wait_for_vented(&emu.record);
+    let frames = check_record(&emu.record);
+    assert_eq!(*frames.last().unwrap(), [0; 6]);
+}
+
+/// Run `pcm run-hw ARGS` in `dir`, expect failure, return stderr.
+fn run_hw_fails(dir: &Path, args: &[&str]) -> String {
+    let out = Command::cargo_bin("pcm")
+        .unwrap()
+        .current_dir(dir)
+        .arg("run-hw")
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "{args:?} succeeded");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn bad_config_missing_port_and_bad_flags_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("bad.toml"), "[limits]\nslew_kpa_per_cycle = -1\n").unwrap();
+    let err = run_hw_fails(d, &["check", "--config", "bad.toml"]);
+    assert!(err.contains("limits.slew_kpa_per_cycle"), "{err}");
+    let err = run_hw_fails(d, &["check", "--port", "/dev/nonexistent-pcm-port"]);
+    assert!(err.contains("/dev/nonexistent-pcm-port"), "{err}");
+    let err = run_hw_fails(d, &["control", "--policy", "nowhere", "--target", "0,80"]);
+    assert!(err.contains("x,y,z"), "{err}");
+    let err = run_hw_fails(d, &["check", "--period-ms", "0"]);
+    assert!(err.contains("control.period_ms"), "{err}");
+    let err = run_hw_fails(
+        d,
+        &["emulate", "--drift-mm-per-s", "NaN", "--duration-s", "1"],
+    );
+    assert!(err.contains("drift-mm-per-s"), "{err}");
+}
