@@ -1,0 +1,575 @@
+//! One LSTM layer + a dense head over short windows, with a batched forward pass and
+//! backpropagation through time written by hand.
+//!
+//! For a window of S steps with inputs x_0..x_{S−1} (each of size I), hidden size H and output
+//! size O (PyTorch `nn.LSTM` equations and gate order i, f, g, o; h_{−1} = c_{−1} = 0):
+//!
+//! ```text
+//! a_t = W_ih x_t + W_hh h_{t−1} + b            (4H; b = b_ih + b_hh)
+//! i = σ(a_i), f = σ(a_f), g = tanh(a_g), o = σ(a_o)
+//! c_t = f ⊙ c_{t−1} + i ⊙ g,   h_t = o ⊙ tanh(c_t)
+//! y = V h_{S−1} + c                               (O; the dense head `fc`)
+//! ```
+//!
+//! Layout for speed: the fused weight matrix is stored transposed, `Wt = [W_ih | W_hh]ᵀ` of shape
+//! (I+H) × 4H row-major, so that one step of B windows is one product
+//! `A_t (B×4H) = Z_t (B×(I+H)) · Wt` with `Z_t = [x_t | h_{t−1}]` row-wise; at t = 0 only the
+//! input rows of Wt are used (h_{−1} = 0). The head is stored as `Vt = Vᵀ` (H × O).
+//! The flat parameter vector is `[Wt, b, Vt, c]` ([`LstmShape`] gives the offsets).
+
+use pcm_num::{gemm, sigmoid_inplace, tanh_inplace, Float, Par, View, ViewMut};
+use rand::Rng;
+
+/// |v| below which cell states and gate gradients are set to 0: keeps every number the
+/// products see normal (subnormal f32 arithmetic is ~100× slower on x86; saturated gates
+/// produce them otherwise). Far below anything that changes a result.
+const FLUSH: f64 = 1e-30;
+
+#[inline(always)]
+fn flush<T: Float>(v: T) -> T {
+    if v.abs() < T::from_f64(FLUSH) {
+        T::ZERO
+    } else {
+        v
+    }
+}
+
+/// Sizes of an [`Lstm`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LstmShape {
+    /// Input features per step I.
+    pub input: usize,
+    /// Hidden units H.
+    pub hidden: usize,
+    /// Outputs of the dense head O.
+    pub output: usize,
+    /// Steps per window S (T + 1).
+    pub steps: usize,
+}
+
+impl LstmShape {
+    /// Width of a row of Z: I + H.
+    pub fn z_width(&self) -> usize {
+        self.input + self.hidden
+    }
+    /// Gate width 4H.
+    pub fn gates(&self) -> usize {
+        4 * self.hidden
+    }
+    /// Offset of b in the flat parameter vector.
+    pub fn off_b(&self) -> usize {
+        self.z_width() * self.gates()
+    }
+    /// Offset of Vt.
+    pub fn off_v(&self) -> usize {
+        self.off_b() + self.gates()
+    }
+    /// Offset of c.
+    pub fn off_c(&self) -> usize {
+        self.off_v() + self.hidden * self.output
+    }
+    /// Total number of parameters.
+    pub fn n_params(&self) -> usize {
+        self.off_c() + self.output
+    }
+}
+
+/// An LSTM layer with a dense head; parameters in one flat vector (see the module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Lstm<T> {
+    /// The sizes.
+    pub shape: LstmShape,
+    /// `[Wt, b, Vt, c]`, length [`LstmShape::n_params`].
+    pub params: Vec<T>,
+}
+
+/// Preallocated buffers for a forward (and backward) pass over up to `capacity` windows.
+#[derive(Debug, Clone)]
+pub struct Workspace<T> {
+    capacity: usize,
+    train: bool,
+    batch: usize,
+    z: Vec<T>,
+    gates: Vec<T>,
+    c: Vec<T>,
+    tc: Vec<T>,
+    h_last: Vec<T>,
+    da: Vec<T>,
+    dh: Vec<T>,
+    dc: Vec<T>,
+}
+
+impl<T: Float> Workspace<T> {
+    /// Buffers for up to `capacity` windows. `train` keeps every step's activations, as the
+    /// backward pass needs; inference (`false`) keeps only the current step.
+    pub fn new(shape: &LstmShape, capacity: usize, train: bool) -> Self {
+        let s_keep = if train { shape.steps } else { 1 };
+        let z_keep = if train { shape.steps } else { 2 };
+        let (h, g) = (shape.hidden, shape.gates());
+        let zero = |n: usize| vec![T::ZERO; n];
+        Self {
+            capacity,
+            train,
+            batch: 0,
+            z: zero(z_keep * capacity * shape.z_width()),
+            gates: zero(s_keep * capacity * g),
+            c: zero(s_keep * capacity * h),
+            tc: zero(if train { shape.steps * capacity * h } else { 0 }),
+            h_last: zero(capacity * h),
+            da: zero(if train { shape.steps * capacity * g } else { 0 }),
+            dh: zero(if train { capacity * h } else { 0 }),
+            dc: zero(if train { capacity * h } else { 0 }),
+        }
+    }
+
+    /// Maximum number of windows per pass.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+}
+
+impl<T: Float> Lstm<T> {
+    /// PyTorch's default initialisation: every LSTM weight and bias U(−1/√H, 1/√H), the head
+    /// U(−1/√H, 1/√H) (fan-in H).
+    pub fn init<R: Rng>(shape: LstmShape, rng: &mut R) -> Self {
+        let k = 1.0 / (shape.hidden as f64).sqrt();
+        let params = (0..shape.n_params())
+            .map(|_| T::from_f64(rng.gen_range(-k..k)))
+            .collect();
+        Self { shape, params }
+    }
+
+    /// Convert the parameters to another float type.
+    pub fn cast<U: Float>(&self) -> Lstm<U> {
+        Lstm {
+            shape: self.shape,
+            params: self
+                .params
+                .iter()
+                .map(|v| U::from_f64(v.to_f64()))
+                .collect(),
+        }
+    }
+
+    /// Forward pass over `batch` windows.
+    ///
+    /// `x` holds the inputs window-major: `x[(w·S + t)·I + i]`; `out` receives the outputs,
+    /// `out[w·O + o]`. In a training workspace, every step's activations stay in `ws` for
+    /// [`Lstm::backward`].
+    ///
+    /// # Panics
+    /// If `batch > ws.capacity()` or the slices are shorter than `batch` windows need.
+    pub fn forward(&self, x: &[T], batch: usize, ws: &mut Workspace<T>, out: &mut [T]) {
+        let sh = self.shape;
+        let (ni, nh, no, ns) = (sh.input, sh.hidden, sh.output, sh.steps);
+        let (zw, g4) = (sh.z_width(), sh.gates());
+        assert!(
+            batch <= ws.capacity,
+            "batch {batch} > workspace {}",
+            ws.capacity
+        );
+        assert!(x.len() >= batch * ns * ni && out.len() >= batch * no);
+        ws.batch = batch;
+        let cap = ws.capacity;
+        let wt = &self.params[..sh.off_b()];
+        let bias = &self.params[sh.off_b()..sh.off_v()];
+        let vt = &self.params[sh.off_v()..sh.off_c()];
+        let cb = &self.params[sh.off_c()..];
+        for t in 0..ns {
+            let zs = if ws.train { t } else { t % 2 };
+            let gs = if ws.train { t } else { 0 };
+            let z_off = zs * cap * zw;
+            // Inputs of step t into the first I columns of Z_t.
+            for w in 0..batch {
+                let src = &x[(w * ns + t) * ni..(w * ns + t + 1) * ni];
+                ws.z[z_off + w * zw..z_off + w * zw + ni].copy_from_slice(src);
+            }
+            let g_off = gs * cap * g4;
+            let gates = &mut ws.gates[g_off..g_off + batch * g4];
+            let z = &ws.z[z_off..z_off + batch * zw];
+            if t == 0 {
+                gemm(
+                    T::ONE,
+                    View::with_stride(z, batch, ni, zw),
+                    View::new(&wt[..ni * g4], ni, g4),
+                    T::ZERO,
+                    ViewMut::new(gates, batch, g4),
+                    Par::Seq,
+                );
+            } else {
+                gemm(
+                    T::ONE,
+                    View::new(z, batch, zw),
+                    View::new(wt, zw, g4),
+                    T::ZERO,
+                    ViewMut::new(gates, batch, g4),
+                    Par::Seq,
+                );
+            }
+            // Nonlinearities and the cell update, window by window.
+            let c_prev_off = if ws.train && t > 0 {
+                (t - 1) * cap * nh
+            } else {
+                0
+            };
+            let c_off = gs * cap * nh;
+            let next_z_off = if t + 1 < ns {
+                Some((if ws.train { t + 1 } else { (t + 1) % 2 }) * cap * zw)
+            } else {
+                None
+            };
+            for w in 0..batch {
+                let row = &mut ws.gates[g_off + w * g4..g_off + (w + 1) * g4];
+                for (a, &bv) in row.iter_mut().zip(bias) {
+                    *a += bv;
+                }
+                sigmoid_inplace(&mut row[..2 * nh]);
+                tanh_inplace(&mut row[2 * nh..3 * nh]);
+                sigmoid_inplace(&mut row[3 * nh..]);
+                let (ifg, og) = row.split_at(3 * nh);
+                let (ig, rest) = ifg.split_at(nh);
+                let (fg, gg) = rest.split_at(nh);
+                // c_t (in place over c_{t−1} in inference).
+                for j in 0..nh {
+                    let cp = if t == 0 {
+                        T::ZERO
+                    } else {
+                        ws.c[c_prev_off + w * nh + j]
+                    };
+                    ws.c[c_off + w * nh + j] = flush(fg[j] * cp + ig[j] * gg[j]);
+                }
+                let cw = &ws.c[c_off + w * nh..c_off + (w + 1) * nh];
+                let hdst: &mut [T] = match next_z_off {
+                    Some(nz) => &mut ws.z[nz + w * zw + ni..nz + (w + 1) * zw],
+                    None => &mut ws.h_last[w * nh..(w + 1) * nh],
+                };
+                hdst.copy_from_slice(cw);
+                tanh_inplace(hdst);
+                if ws.train {
+                    let tco = t * cap * nh + w * nh;
+                    ws.tc[tco..tco + nh].copy_from_slice(hdst);
+                }
+                for (hv, &ov) in hdst.iter_mut().zip(og) {
+                    *hv *= ov;
+                }
+            }
+        }
+        // Head: out = h_last · Vt + c.
+        gemm(
+            T::ONE,
+            View::new(&ws.h_last[..batch * nh], batch, nh),
+            View::new(vt, nh, no),
+            T::ZERO,
+            ViewMut::new(&mut out[..batch * no], batch, no),
+            Par::Seq,
+        );
+        for w in 0..batch {
+            for (o, &cv) in out[w * no..(w + 1) * no].iter_mut().zip(cb) {
+                *o += cv;
+            }
+        }
+    }
+
+    /// Backpropagation through time for the last [`Lstm::forward`] on `ws` (a training
+    /// workspace): given dL/dy in `dy` (`dy[w·O + o]`), **adds** dL/dθ to `grad` (flat layout).
+    ///
+    /// ```text
+    /// dVt += h_{S−1}ᵀ dy, dc += Σ_w dy, dh_{S−1} = dy Vtᵀ; for t = S−1..0:
+    /// dc_t = dc_t⁺ + dh_t ⊙ o ⊙ (1 − tanh² c_t)
+    /// da_o = dh_t ⊙ tanh c_t ⊙ o(1−o),  da_i = dc_t ⊙ g ⊙ i(1−i)
+    /// da_g = dc_t ⊙ i ⊙ (1−g²),         da_f = dc_t ⊙ c_{t−1} ⊙ f(1−f)
+    /// dc_{t−1}⁺ = dc_t ⊙ f,  dh_{t−1} = da_t W_hhᵀ,  dWt += Z_tᵀ da_t,  db += Σ_w da_t
+    /// ```
+    ///
+    /// # Panics
+    /// If `ws` is not a training workspace or the slices are too short.
+    pub fn backward(&self, dy: &[T], ws: &mut Workspace<T>, grad: &mut [T]) {
+        let sh = self.shape;
+        let (ni, nh, no, ns) = (sh.input, sh.hidden, sh.output, sh.steps);
+        let (zw, g4) = (sh.z_width(), sh.gates());
+        assert!(ws.train, "backward needs a training workspace");
+        assert!(grad.len() == sh.n_params());
+        let batch = ws.batch;
+        let cap = ws.capacity;
+        assert!(dy.len() >= batch * no);
+        let wt = &self.params[..sh.off_b()];
+        let vt = &self.params[sh.off_v()..sh.off_c()];
+        let (g_wt, rest) = grad.split_at_mut(sh.off_b());
+        let (g_b, rest) = rest.split_at_mut(g4);
+        let (g_vt, g_c) = rest.split_at_mut(nh * no);
+        // Head.
+        gemm(
+            T::ONE,
+            View::new(&ws.h_last[..batch * nh], batch, nh).t(),
+            View::new(&dy[..batch * no], batch, no),
+            T::ONE,
+            ViewMut::new(g_vt, nh, no),
+            Par::Seq,
+        );
+        for w in 0..batch {
+            for (gc, &d) in g_c.iter_mut().zip(&dy[w * no..(w + 1) * no]) {
+                *gc += d;
+            }
+        }
+        gemm(
+            T::ONE,
+            View::new(&dy[..batch * no], batch, no),
+            View::new(vt, nh, no).t(),
+            T::ZERO,
+            ViewMut::new(&mut ws.dh[..batch * nh], batch, nh),
+            Par::Seq,
+        );
+        ws.dc[..batch * nh].fill(T::ZERO);
+        for t in (0..ns).rev() {
+            let g_off = t * cap * g4;
+            let c_off = t * cap * nh;
+            for w in 0..batch {
+                let gr = &ws.gates[g_off + w * g4..g_off + (w + 1) * g4];
+                let da = &mut ws.da[g_off + w * g4..g_off + (w + 1) * g4];
+                let tc = &ws.tc[c_off + w * nh..c_off + (w + 1) * nh];
+                let dh = &ws.dh[w * nh..(w + 1) * nh];
+                let dc = &mut ws.dc[w * nh..(w + 1) * nh];
+                for j in 0..nh {
+                    let (iv, fv, gv, ov) = (gr[j], gr[nh + j], gr[2 * nh + j], gr[3 * nh + j]);
+                    let tcv = tc[j];
+                    let dct = dc[j] + dh[j] * ov * (T::ONE - tcv * tcv);
+                    let cp = if t == 0 {
+                        T::ZERO
+                    } else {
+                        ws.c[c_off - cap * nh + w * nh + j]
+                    };
+                    da[j] = flush(dct * gv * iv * (T::ONE - iv));
+                    da[nh + j] = flush(dct * cp * fv * (T::ONE - fv));
+                    da[2 * nh + j] = flush(dct * iv * (T::ONE - gv * gv));
+                    da[3 * nh + j] = flush(dh[j] * tcv * ov * (T::ONE - ov));
+                    dc[j] = flush(dct * fv);
+                }
+            }
+            if t > 0 {
+                // dh_{t−1} = da_t · W_hhᵀ, W_hhᵀ = rows I.. of Wt.
+                gemm(
+                    T::ONE,
+                    View::new(&ws.da[g_off..g_off + batch * g4], batch, g4),
+                    View::new(&wt[ni * g4..], nh, g4).t(),
+                    T::ZERO,
+                    ViewMut::new(&mut ws.dh[..batch * nh], batch, nh),
+                    Par::Seq,
+                );
+            }
+        }
+        // Weight gradients. A full workspace holds the rows of all steps contiguously: one
+        // product for the input rows (all steps) and one for the hidden rows (steps 1..S; h_{−1}
+        // = 0 contributes nothing); a partial batch goes step by step.
+        if batch == cap {
+            let rows = ns * batch;
+            gemm(
+                T::ONE,
+                View::with_stride(&ws.z[..rows * zw], rows, ni, zw).t(),
+                View::new(&ws.da[..rows * g4], rows, g4),
+                T::ONE,
+                ViewMut::new(&mut g_wt[..ni * g4], ni, g4),
+                Par::Seq,
+            );
+            if ns > 1 {
+                let r1 = (ns - 1) * batch;
+                gemm(
+                    T::ONE,
+                    View::with_stride(&ws.z[batch * zw + ni..ns * batch * zw], r1, nh, zw).t(),
+                    View::new(&ws.da[batch * g4..rows * g4], r1, g4),
+                    T::ONE,
+                    ViewMut::new(&mut g_wt[ni * g4..], nh, g4),
+                    Par::Seq,
+                );
+            }
+            for r in 0..rows {
+                for (gb, &d) in g_b.iter_mut().zip(&ws.da[r * g4..(r + 1) * g4]) {
+                    *gb += d;
+                }
+            }
+            return;
+        }
+        for t in 0..ns {
+            let z = &ws.z[t * cap * zw..t * cap * zw + batch * zw];
+            let da = &ws.da[t * cap * g4..t * cap * g4 + batch * g4];
+            let rows = if t == 0 { ni } else { zw };
+            gemm(
+                T::ONE,
+                View::with_stride(z, batch, rows, zw).t(),
+                View::new(da, batch, g4),
+                T::ONE,
+                ViewMut::new(&mut g_wt[..rows * g4], rows, g4),
+                Par::Seq,
+            );
+            for w in 0..batch {
+                for (gb, &d) in g_b.iter_mut().zip(&da[w * g4..(w + 1) * g4]) {
+                    *gb += d;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn setup(batch: usize) -> (Lstm<f64>, Vec<f64>, Vec<f64>) {
+        let shape = LstmShape {
+            input: 3,
+            hidden: 5,
+            output: 2,
+            steps: 4,
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut l = Lstm::<f64>::init(shape, &mut rng);
+        // Larger weights than the default init, so every gate is away from its linear regime.
+        for p in &mut l.params {
+            *p *= 2.5;
+        }
+        let x = (0..batch * shape.steps * shape.input)
+            .map(|_| rng.gen_range(-1.5..1.5))
+            .collect();
+        let t = (0..batch * shape.output)
+            .map(|_| rng.gen_range(-1.0..1.0))
+            .collect();
+        (l, x, t)
+    }
+
+    /// L = ½ Σ (y − t)².
+    fn loss(l: &Lstm<f64>, x: &[f64], t: &[f64], batch: usize) -> f64 {
+        let mut ws = Workspace::new(&l.shape, batch, false);
+        let mut y = vec![0.0; batch * l.shape.output];
+        l.forward(x, batch, &mut ws, &mut y);
+        y.iter().zip(t).map(|(a, b)| 0.5 * (a - b) * (a - b)).sum()
+    }
+
+    #[test]
+    fn bptt_matches_central_differences_for_every_parameter() {
+        let batch = 3;
+        let (l, x, t) = setup(batch);
+        let mut ws = Workspace::new(&l.shape, batch, true);
+        let mut y = vec![0.0; batch * l.shape.output];
+        l.forward(&x, batch, &mut ws, &mut y);
+        let dy: Vec<f64> = y.iter().zip(&t).map(|(a, b)| a - b).collect();
+        let mut grad = vec![0.0; l.shape.n_params()];
+        l.backward(&dy, &mut ws, &mut grad);
+        let eps = 1e-5;
+        let mut worst = 0.0f64;
+        for (k, &gk) in grad.iter().enumerate() {
+            let mut lp = l.clone();
+            lp.params[k] += eps;
+            let mut lm = l.clone();
+            lm.params[k] -= eps;
+            let fd = (loss(&lp, &x, &t, batch) - loss(&lm, &x, &t, batch)) / (2.0 * eps);
+            let scale = gk.abs().max(fd.abs()).max(1e-7);
+            let rel = (gk - fd).abs() / scale;
+            worst = worst.max(rel);
+            assert!(
+                rel < 1e-6,
+                "parameter {k}: bptt {gk} vs fd {fd} (rel {rel:e})"
+            );
+        }
+        assert!(worst < 1e-6);
+    }
+
+    #[test]
+    fn backward_accumulates_and_partial_batches_match_full_ones() {
+        let (l, x, t) = setup(4);
+        let sh = l.shape;
+        let per = sh.steps * sh.input;
+        // Gradient of windows {0,1} + gradient of {2,3} (capacity 4, partial batches)
+        // = gradient of all four at once.
+        let grad_of = |w0: usize, n: usize, grad: &mut Vec<f64>| {
+            let mut ws = Workspace::new(&sh, 4, true);
+            let mut y = vec![0.0; n * sh.output];
+            l.forward(&x[w0 * per..(w0 + n) * per], n, &mut ws, &mut y);
+            let dy: Vec<f64> = (0..n * sh.output)
+                .map(|k| y[k] - t[w0 * sh.output + k])
+                .collect();
+            l.backward(&dy, &mut ws, grad);
+        };
+        let mut g_parts = vec![0.0; sh.n_params()];
+        grad_of(0, 2, &mut g_parts);
+        grad_of(2, 2, &mut g_parts);
+        let mut g_all = vec![0.0; sh.n_params()];
+        grad_of(0, 4, &mut g_all);
+        for (a, b) in g_parts.iter().zip(&g_all) {
+            assert!((a - b).abs() < 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn inference_and_training_workspaces_agree_and_f32_tracks_f64() {
+        let (l, x, _) = setup(3);
+        let sh = l.shape;
+        let mut y_inf = vec![0.0; 3 * sh.output];
+        let mut y_tr = vec![0.0; 3 * sh.output];
+        l.forward(&x, 3, &mut Workspace::new(&sh, 5, false), &mut y_inf);
+        l.forward(&x, 3, &mut Workspace::new(&sh, 3, true), &mut y_tr);
+        assert_eq!(y_inf, y_tr);
+        // One window alone gives the same output as inside the batch.
+        let mut y1 = vec![0.0; sh.output];
+        let per = sh.steps * sh.input;
+        l.forward(
+            &x[per..2 * per],
+            1,
+            &mut Workspace::new(&sh, 1, false),
+            &mut y1,
+        );
+        for o in 0..sh.output {
+            assert!((y1[o] - y_inf[sh.output + o]).abs() < 1e-14);
+        }
+        let l32 = l.cast::<f32>();
+        let x32: Vec<f32> = x.iter().map(|&v| v as f32).collect();
+        let mut y32 = vec![0.0f32; 3 * sh.output];
+        l32.forward(&x32, 3, &mut Workspace::new(&sh, 3, false), &mut y32);
+        for (a, b) in y32.iter().zip(&y_inf) {
+            assert!((*a as f64 - b).abs() < 1e-5, "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn forward_matches_a_direct_scalar_implementation() {
+        let (l, x, _) = setup(1);
+        let sh = l.shape;
+        let (ni, nh, g4) = (sh.input, sh.hidden, sh.gates());
+        let wt = &l.params[..sh.off_b()];
+        let b = &l.params[sh.off_b()..sh.off_v()];
+        let sig = |v: f64| 1.0 / (1.0 + (-v).exp());
+        let (mut h, mut c) = (vec![0.0; nh], vec![0.0; nh]);
+        for t in 0..sh.steps {
+            let xt = &x[t * ni..(t + 1) * ni];
+            let a: Vec<f64> = (0..g4)
+                .map(|r| {
+                    let mut s = b[r];
+                    for i in 0..ni {
+                        s += wt[i * g4 + r] * xt[i];
+                    }
+                    for j in 0..nh {
+                        s += wt[(ni + j) * g4 + r] * h[j];
+                    }
+                    s
+                })
+                .collect();
+            for j in 0..nh {
+                let (i, f, g, o) = (
+                    sig(a[j]),
+                    sig(a[nh + j]),
+                    a[2 * nh + j].tanh(),
+                    sig(a[3 * nh + j]),
+                );
+                c[j] = f * c[j] + i * g;
+                h[j] = o * c[j].tanh();
+            }
+        }
+        let vt = &l.params[sh.off_v()..sh.off_c()];
+        let mut y = vec![0.0; sh.output];
+        l.forward(&x, 1, &mut Workspace::new(&sh, 1, false), &mut y);
+        for o in 0..sh.output {
+            let want = l.params[sh.off_c() + o]
+                + (0..nh).map(|j| vt[j * sh.output + o] * h[j]).sum::<f64>();
+            assert!((y[o] - want).abs() < 1e-13, "{} vs {want}", y[o]);
+        }
+    }
+}

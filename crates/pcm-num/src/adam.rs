@@ -1,0 +1,255 @@
+//! The Adam optimiser over a flat parameter slice, and a step-decay learning-rate schedule.
+
+use crate::{Float, NumError};
+use serde::{Deserialize, Serialize};
+
+/// Hyper-parameters of [`Adam`] (Kingma & Ba 2015; defaults are theirs, lr 1e-3).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AdamConfig {
+    /// Learning rate α.
+    pub lr: f64,
+    /// Decay of the first-moment estimate β₁.
+    pub beta1: f64,
+    /// Decay of the second-moment estimate β₂.
+    pub beta2: f64,
+    /// ε added to √v̂ in the denominator.
+    pub eps: f64,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        Self {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
+    }
+}
+
+/// Adam over a parameter vector θ of fixed length n, with bias correction:
+///
+/// m ← β₁ m + (1 − β₁) g, v ← β₂ v + (1 − β₂) g², t ← t + 1,
+/// θ ← θ − α · m̂ / (√v̂ + ε), m̂ = m / (1 − β₁ᵗ), v̂ = v / (1 − β₂ᵗ).
+///
+/// ```
+/// use pcm_num::{Adam, AdamConfig};
+/// // minimise (θ − 3)²
+/// let mut theta = [0.0f64];
+/// let mut opt = Adam::new(AdamConfig { lr: 0.1, ..AdamConfig::default() }, 1);
+/// for _ in 0..500 {
+///     let g = [2.0 * (theta[0] - 3.0)];
+///     opt.step(&mut theta, &g).unwrap();
+/// }
+/// assert!((theta[0] - 3.0).abs() < 1e-2);
+/// ```
+#[derive(Debug, Clone)]
+pub struct Adam<T> {
+    cfg: AdamConfig,
+    m: Vec<T>,
+    v: Vec<T>,
+    t: u64,
+}
+
+impl<T: Float> Adam<T> {
+    /// An optimiser for `n` parameters, moments at zero.
+    pub fn new(cfg: AdamConfig, n: usize) -> Self {
+        Self {
+            cfg,
+            m: vec![T::ZERO; n],
+            v: vec![T::ZERO; n],
+            t: 0,
+        }
+    }
+
+    /// The hyper-parameters.
+    pub fn config(&self) -> &AdamConfig {
+        &self.cfg
+    }
+
+    /// The current learning rate α.
+    pub fn lr(&self) -> f64 {
+        self.cfg.lr
+    }
+
+    /// Change the learning rate (e.g. from a [`StepDecay`] schedule); moments are kept.
+    pub fn set_lr(&mut self, lr: f64) {
+        self.cfg.lr = lr;
+    }
+
+    /// Number of steps taken (t).
+    pub fn steps(&self) -> u64 {
+        self.t
+    }
+
+    /// Number of parameters n.
+    pub fn len(&self) -> usize {
+        self.m.len()
+    }
+
+    /// True when the optimiser has no parameter.
+    pub fn is_empty(&self) -> bool {
+        self.m.is_empty()
+    }
+
+    /// Zero the moments and the step count.
+    pub fn reset(&mut self) {
+        self.m.fill(T::ZERO);
+        self.v.fill(T::ZERO);
+        self.t = 0;
+    }
+
+    /// One Adam update of `params` with gradient `grads` (both of length n).
+    ///
+    /// # Errors
+    /// [`NumError::Length`] if a slice does not have the optimiser's length; nothing is changed.
+    pub fn step(&mut self, params: &mut [T], grads: &[T]) -> Result<(), NumError> {
+        let n = self.m.len();
+        if params.len() != n {
+            return Err(NumError::Length {
+                what: "Adam::step params",
+                expected: n,
+                got: params.len(),
+            });
+        }
+        if grads.len() != n {
+            return Err(NumError::Length {
+                what: "Adam::step grads",
+                expected: n,
+                got: grads.len(),
+            });
+        }
+        self.t += 1;
+        let t = self.t as f64;
+        let (b1, b2) = (self.cfg.beta1, self.cfg.beta2);
+        // Fold both bias corrections into the step size and ε:
+        // α m̂/(√v̂ + ε) = α_t m/(√v + ε_t), α_t = α √(1−β₂ᵗ)/(1−β₁ᵗ), ε_t = ε √(1−β₂ᵗ).
+        let c2 = (1.0 - b2.powf(t)).sqrt();
+        let lr_t = T::from_f64(self.cfg.lr * c2 / (1.0 - b1.powf(t)));
+        let eps_t = T::from_f64(self.cfg.eps * c2);
+        let (b1t, b2t) = (T::from_f64(b1), T::from_f64(b2));
+        let (ob1, ob2) = (T::from_f64(1.0 - b1), T::from_f64(1.0 - b2));
+        for (((p, &g), m), v) in params
+            .iter_mut()
+            .zip(grads)
+            .zip(&mut self.m)
+            .zip(&mut self.v)
+        {
+            *m = b1t * *m + ob1 * g;
+            *v = b2t * *v + ob2 * g * g;
+            *p -= lr_t * *m / (v.sqrt() + eps_t);
+        }
+        Ok(())
+    }
+}
+
+/// Step decay of the learning rate: lr(epoch) = initial · factor^⌊epoch / every⌋ (epochs from 0).
+///
+/// The paper's schedule is `StepDecay { initial: 0.1, factor: 0.5, every: 5 }`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StepDecay {
+    /// Learning rate of the first epochs.
+    pub initial: f64,
+    /// Multiplier applied every `every` epochs.
+    pub factor: f64,
+    /// Epochs between two decays (0 means never decay).
+    pub every: usize,
+}
+
+impl StepDecay {
+    /// The learning rate for `epoch` (0-based).
+    pub fn lr(&self, epoch: usize) -> f64 {
+        if self.every == 0 {
+            return self.initial;
+        }
+        self.initial * self.factor.powi((epoch / self.every) as i32)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn first_step_moves_by_lr_times_sign() {
+        // With bias correction the first step is ≈ α·sign(g).
+        let mut p = [1.0f64, -1.0, 0.0];
+        let mut opt = Adam::new(
+            AdamConfig {
+                lr: 0.01,
+                ..AdamConfig::default()
+            },
+            3,
+        );
+        opt.step(&mut p, &[5.0, -0.1, 0.0]).unwrap();
+        assert!((p[0] - 0.99).abs() < 1e-9);
+        assert!((p[1] + 0.99).abs() < 1e-7);
+        assert_eq!(p[2], 0.0);
+        assert_eq!(opt.steps(), 1);
+    }
+
+    #[test]
+    fn matches_textbook_formula_over_several_steps() {
+        let cfg = AdamConfig {
+            lr: 0.05,
+            beta1: 0.8,
+            beta2: 0.95,
+            eps: 1e-6,
+        };
+        let mut p = [0.3f64];
+        let mut opt = Adam::new(cfg, 1);
+        let (mut m, mut v, mut q) = (0.0f64, 0.0f64, 0.3f64);
+        for t in 1..=6 {
+            let g = (q - 1.0) * 3.0 + t as f64 * 0.1;
+            opt.step(&mut p, &[g]).unwrap();
+            m = 0.8 * m + 0.2 * g;
+            v = 0.95 * v + 0.05 * g * g;
+            let mh = m / (1.0 - 0.8f64.powi(t));
+            let vh = v / (1.0 - 0.95f64.powi(t));
+            q -= 0.05 * mh / (vh.sqrt() + 1e-6);
+            assert!((p[0] - q).abs() < 1e-9, "step {t}: {} vs {q}", p[0]);
+        }
+    }
+
+    #[test]
+    fn wrong_lengths_are_errors_and_change_nothing() {
+        let mut opt = Adam::<f32>::new(AdamConfig::default(), 2);
+        let mut p = [1.0f32, 2.0];
+        let e = opt.step(&mut p, &[1.0]).unwrap_err();
+        assert_eq!(
+            e,
+            NumError::Length {
+                what: "Adam::step grads",
+                expected: 2,
+                got: 1
+            }
+        );
+        assert!(opt.step(&mut p[..1], &[1.0]).is_err());
+        assert_eq!(p, [1.0, 2.0]);
+        assert_eq!(opt.steps(), 0);
+    }
+
+    #[test]
+    fn step_decay_matches_paper_schedule() {
+        let s = StepDecay {
+            initial: 0.1,
+            factor: 0.5,
+            every: 5,
+        };
+        assert_eq!(s.lr(0), 0.1);
+        assert_eq!(s.lr(4), 0.1);
+        assert_eq!(s.lr(5), 0.05);
+        assert!((s.lr(29) - 0.1 / 32.0).abs() < 1e-15);
+        assert_eq!(StepDecay { every: 0, ..s }.lr(100), 0.1);
+    }
+
+    #[test]
+    fn config_toml_style_defaults() {
+        let c: AdamConfig = serde_json::from_str(r#"{"lr": 0.1}"#).unwrap();
+        assert_eq!(c.lr, 0.1);
+        assert_eq!(c.beta2, 0.999);
+        assert!(serde_json::from_str::<AdamConfig>(r#"{"lr": 0.1, "bogus": 1}"#).is_err());
+    }
+}
