@@ -32,7 +32,7 @@ pub struct Common {
     /// Control period in ms, overriding `control.period_ms`.
     #[arg(long, value_name = "MS")]
     pub period_ms: Option<f64>,
-    /// MCAP log of the run [default: run-hw-<subcommand>.mcap].
+    /// MCAP log of the run [default: run-hw-SUBCOMMAND.mcap, e.g. run-hw-check.mcap].
     #[arg(long, value_name = "FILE.mcap")]
     pub log: Option<PathBuf>,
     /// Print the summary as JSON.

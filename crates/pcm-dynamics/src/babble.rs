@@ -13,6 +13,14 @@
 //! it); a share `uniform_fraction` of the set-points are i.i.d. uniform per muscle instead. With
 //! probability `ramp_fraction` the way to a set-point is a slow linear ramp over its hold time
 //! rather than a jump, to excite hysteresis and lag.
+//!
+//! A share `episode_fraction` of the segments are policy-like episodes instead: the arm vents
+//! and settles at rest for `episode_rest` periods, then takes `episode_steps` random pressure
+//! increments Δuᵢ ~ U(−Δ, Δ) (Δ = `episode_step_kpa`, clamped to [0, p_max]) — what a reaching
+//! policy does from the start state of every episode (SPEC §6). Without them the babbling
+//! almost never visits low pressures on all six muscles (0.09 % of the rows), so a surrogate
+//! trained on it is far off where every episode starts. With the defaults about a quarter of the
+//! samples are in such episodes.
 
 use crate::dataset::{Dataset, Sample};
 use crate::{Dynamics, DynamicsError, Position, Pressures, MUSCLE_ANGLES_DEG, N_MUSCLES};
@@ -39,6 +47,14 @@ pub struct BabbleConfig {
     pub ramp_fraction: f64,
     /// Share of set-points drawn i.i.d. uniform per muscle instead of common + differential.
     pub uniform_fraction: f64,
+    /// Share of segments that are policy-like episodes from rest instead of a set-point.
+    pub episode_fraction: f64,
+    /// Control periods at rest (all muscles vented) before an episode's increments.
+    pub episode_rest: usize,
+    /// Random increments per episode (the environment's horizon).
+    pub episode_steps: usize,
+    /// Largest increment per muscle and step (kPa), the environment's Δu_max.
+    pub episode_step_kpa: f64,
 }
 
 impl Default for BabbleConfig {
@@ -49,6 +65,10 @@ impl Default for BabbleConfig {
             hold_max: 20,
             ramp_fraction: 0.15,
             uniform_fraction: 0.2,
+            episode_fraction: 0.15,
+            episode_rest: 10,
+            episode_steps: 10,
+            episode_step_kpa: 100.0,
         }
     }
 }
@@ -97,9 +117,32 @@ impl BabbleConfig {
         if self.hold_max > 10_000 {
             return err("hold_max", self.hold_max.to_string(), "hold_max <= 10000");
         }
+        if self.episode_fraction > 0.0 && self.episode_steps == 0 {
+            return err(
+                "episode_steps",
+                "0".into(),
+                "episode_steps >= 1 when episode_fraction > 0",
+            );
+        }
+        if self.episode_rest > 10_000 || self.episode_steps > 10_000 {
+            let v = self.episode_steps.max(self.episode_rest);
+            return err(
+                "episode_steps",
+                v.to_string(),
+                "episode_rest, episode_steps <= 10000",
+            );
+        }
+        if !(self.episode_step_kpa.is_finite() && self.episode_step_kpa > 0.0) {
+            return err(
+                "episode_step_kpa",
+                self.episode_step_kpa.to_string(),
+                "episode_step_kpa > 0",
+            );
+        }
         for (field, v) in [
             ("ramp_fraction", self.ramp_fraction),
             ("uniform_fraction", self.uniform_fraction),
+            ("episode_fraction", self.episode_fraction),
         ] {
             if !(0.0..=1.0).contains(&v) {
                 return err(field, v.to_string(), "a fraction in [0, 1]");
@@ -126,6 +169,20 @@ fn set_point(rng: &mut ChaCha8Rng, cfg: &BabbleConfig, p_max: f64) -> Pressures 
     u
 }
 
+/// The commands of one policy-like episode: rest, then random increments from zero.
+fn episode_segment(rng: &mut ChaCha8Rng, cfg: &BabbleConfig, p_max: f64) -> Vec<Pressures> {
+    let mut u = [0.0; N_MUSCLES];
+    let mut seg = vec![u; cfg.episode_rest];
+    for _ in 0..cfg.episode_steps {
+        for v in &mut u {
+            let du = rng.gen_range(-1.0..=1.0) * cfg.episode_step_kpa;
+            *v = (*v + du).clamp(0.0, p_max);
+        }
+        seg.push(u);
+    }
+    seg
+}
+
 /// Babble `cfg.samples` control periods on `arm` from rest (reset with `seed`); the same seed
 /// and arm give the same dataset. `on_sample` sees every row as it is produced (for logging).
 pub fn babble<D: Dynamics>(
@@ -142,19 +199,27 @@ pub fn babble<D: Dynamics>(
     let mut current = [0.0; N_MUSCLES];
     let mut ds = Dataset::default();
     while ds.len() < cfg.samples {
-        let next = set_point(&mut rng, cfg, p_max);
-        let hold = rng.gen_range(cfg.hold_min..=cfg.hold_max);
-        let ramp = rng.gen_bool(cfg.ramp_fraction);
-        for k in 1..=hold {
+        let segment: Vec<Pressures> = if rng.gen_bool(cfg.episode_fraction) {
+            episode_segment(&mut rng, cfg, p_max)
+        } else {
+            let next = set_point(&mut rng, cfg, p_max);
+            let hold = rng.gen_range(cfg.hold_min..=cfg.hold_max);
+            let ramp = rng.gen_bool(cfg.ramp_fraction);
+            (1..=hold)
+                .map(|k| {
+                    if ramp {
+                        let a = k as f64 / hold as f64;
+                        std::array::from_fn(|i| current[i] + a * (next[i] - current[i]))
+                    } else {
+                        next
+                    }
+                })
+                .collect()
+        };
+        for &u in &segment {
             if ds.len() == cfg.samples {
                 break;
             }
-            let u: Pressures = if ramp {
-                let a = k as f64 / hold as f64;
-                std::array::from_fn(|i| current[i] + a * (next[i] - current[i]))
-            } else {
-                next
-            };
             let s = Sample {
                 t: ds.len() as f64 * dt,
                 u,
@@ -164,7 +229,7 @@ pub fn babble<D: Dynamics>(
             ds.push(s);
             x = arm.step(&u)?;
         }
-        current = next;
+        current = segment.last().copied().unwrap_or(current);
     }
     Ok(ds)
 }
@@ -246,6 +311,13 @@ mod tests {
             "{c:?}"
         );
         assert!(c.box_share > 0.1, "{c:?}");
+        // Policy-like episodes from rest: low pressures on all six muscles are visited.
+        let low = ds.u.iter().filter(|u| u.iter().all(|&p| p < 100.0)).count();
+        assert!(
+            low as f64 > 0.05 * ds.len() as f64,
+            "{low} of {} rows below 100 kPa",
+            ds.len()
+        );
         // Rows are (t_k, u_k, x_k) with x_k measured before u_k acts: the first row is at rest.
         assert!((ds.x[0][2] - 830.0).abs() < 3.0);
         assert!((ds.t[1] - 0.1).abs() < 1e-12);

@@ -298,11 +298,23 @@ fn vector_info<'py>(
         d.set_item(key, value)?;
         d.set_item(format!("_{key}"), PyArray1::from_slice(py, m))
     };
-    put("position", PyArray1::from_vec(py, pos).reshape([n, 3])?.into_any())?;
-    put("target", PyArray1::from_vec(py, tgt).reshape([n, 3])?.into_any())?;
+    put(
+        "position",
+        PyArray1::from_vec(py, pos).reshape([n, 3])?.into_any(),
+    )?;
+    put(
+        "target",
+        PyArray1::from_vec(py, tgt).reshape([n, 3])?.into_any(),
+    )?;
     put("distance", PyArray1::from_vec(py, dist).into_any())?;
-    put("error", PyArray1::from_vec(py, err).reshape([n, 3])?.into_any())?;
-    put("pressures", PyArray1::from_vec(py, cmd).reshape([n, 6])?.into_any())?;
+    put(
+        "error",
+        PyArray1::from_vec(py, err).reshape([n, 3])?.into_any(),
+    )?;
+    put(
+        "pressures",
+        PyArray1::from_vec(py, cmd).reshape([n, 6])?.into_any(),
+    )?;
     put("t", PyArray1::from_vec(py, t).into_any())?;
     Ok(d)
 }
