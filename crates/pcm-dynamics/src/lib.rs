@@ -106,8 +106,9 @@ impl<D: Dynamics + ?Sized> Dynamics for Box<D> {
 
 /// Many arms stepped together in one call: the fast path of the vectorised environment.
 ///
-/// [`Batch`] gives this form to any cloneable [`Dynamics`]; the LSTM surrogate implements it
-/// natively, with one matrix product per gate block per step for the whole batch.
+/// [`Batch`] gives this form to any cloneable [`Dynamics`] (stepped in parallel); the LSTM
+/// surrogate implements it natively, with one matrix product per gate block per step for the
+/// whole batch.
 pub trait BatchDynamics: Send {
     /// Number of arms B.
     fn len(&self) -> usize;
@@ -140,7 +141,14 @@ pub trait BatchDynamics: Send {
     ) -> Result<(), DynamicsError>;
 }
 
-/// B independent copies of a single-arm backend, stepped in a loop.
+/// Arms per rayon task in [`Batch::step_all`]: batches of at most twice this are stepped on the
+/// calling thread (a twin step costs well under a microsecond, so small batches are not worth
+/// the hand-off).
+pub const PAR_CHUNK: usize = 16;
+
+/// B independent copies of a single-arm backend (e.g. the twin), stepped in chunks of
+/// [`PAR_CHUNK`] arms in parallel over rayon. The result does not depend on the number of
+/// threads: every arm is stepped exactly as alone.
 #[derive(Debug, Clone)]
 pub struct Batch<D> {
     /// The arms.
@@ -181,11 +189,22 @@ impl<D: Dynamics> BatchDynamics for Batch<D> {
         commands: &[Pressures],
         positions: &mut [Position],
     ) -> Result<(), DynamicsError> {
+        use rayon::prelude::*;
         check_batch(self.arms.len(), commands.len(), positions.len())?;
-        for ((arm, c), p) in self.arms.iter_mut().zip(commands).zip(positions.iter_mut()) {
-            *p = arm.step(c)?;
+        let step_chunk = |((arms, cmds), pos): ((&mut [D], &[Pressures]), &mut [Position])| {
+            for ((arm, c), p) in arms.iter_mut().zip(cmds).zip(pos.iter_mut()) {
+                *p = arm.step(c)?;
+            }
+            Ok(())
+        };
+        if self.arms.len() <= 2 * PAR_CHUNK {
+            return step_chunk(((&mut self.arms, commands), positions));
         }
-        Ok(())
+        self.arms
+            .par_chunks_mut(PAR_CHUNK)
+            .zip(commands.par_chunks(PAR_CHUNK))
+            .zip(positions.par_chunks_mut(PAR_CHUNK))
+            .try_for_each(step_chunk)
     }
 }
 

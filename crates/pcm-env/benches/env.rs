@@ -5,7 +5,6 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use pcm_dynamics::twin::Twin;
-use pcm_dynamics::Batch;
 use pcm_env::{Autoreset, EnvConfig, ParBatch, ReachEnv, VecEnv, PAPER_TASK_1};
 use std::hint::black_box;
 
@@ -44,17 +43,6 @@ fn vectorised(c: &mut Criterion) {
         env.reset_all(Some(0), &mut obs).unwrap();
         g.bench_with_input(
             BenchmarkId::new("parallel_step_autoreset", n),
-            &n,
-            |b, _| b.iter(|| env.step(black_box(&actions), &mut out).unwrap()),
-        );
-
-        let mut env =
-            VecEnv::new(Batch::new(Twin::default(), n), EnvConfig::default(), &tasks).unwrap();
-        env.set_autoreset(Autoreset::NextStep);
-        let mut out = env.output();
-        env.reset_all(Some(0), &mut obs).unwrap();
-        g.bench_with_input(
-            BenchmarkId::new("sequential_step_autoreset", n),
             &n,
             |b, _| b.iter(|| env.step(black_box(&actions), &mut out).unwrap()),
         );

@@ -9,7 +9,7 @@ use pcm_dynamics::twin::{Twin, TwinConfig};
 use pcm_dynamics::{BatchDynamics, Dynamics, DynamicsError, Position, Pressures};
 
 use crate::error::EnvError;
-use crate::par::ParBatch;
+use crate::ParBatch;
 
 /// A loaded backend: the twin (with its configuration) or a surrogate, plus the twin
 /// configuration that defines the reachable workspace for task sampling (a surrogate imitates

@@ -68,7 +68,6 @@
 pub mod backend;
 pub mod config;
 pub mod error;
-pub mod par;
 pub mod reach;
 pub mod step;
 pub mod task;
@@ -80,7 +79,9 @@ pub use config::{
     POSITION_OBS_LIMIT, POSITION_SCALE_MM,
 };
 pub use error::EnvError;
-pub use par::ParBatch;
+/// B copies of a single-arm backend stepped in parallel chunks: [`pcm_dynamics::Batch`] under
+/// the name the environment's callers use.
+pub use pcm_dynamics::Batch as ParBatch;
 pub use reach::ReachEnv;
 pub use step::{apply_action, reward, Observation, SeedStream, Step, StepInfo};
 pub use task::{Task, TaskDistribution, HARDWARE_TASK, PAPER_TASK_1, PAPER_TASK_2};
