@@ -302,9 +302,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 if !args.quiet {
                     eprintln!(
                         "      epoch {}/{}: val RMSE {:.4} (normalised)",
-                        e.epoch + 1,
-                        e.epochs,
-                        e.val_rmse_norm
+                        e.epoch, e.epochs, e.val_rmse_norm
                     );
                 }
                 true
