@@ -60,6 +60,16 @@ impl ObsMode {
         }
     }
 
+    /// Lower bounds of every component, in order ([`ObsMode::bounds`]).
+    pub fn low(self) -> Vec<f64> {
+        (0..self.dim()).map(|i| self.bounds(i).0).collect()
+    }
+
+    /// Upper bounds of every component, in order ([`ObsMode::bounds`]).
+    pub fn high(self) -> Vec<f64> {
+        (0..self.dim()).map(|i| self.bounds(i).1).collect()
+    }
+
     /// Lower and upper bound of observation component `i` in this mode: [0, 1] for the pressures,
     /// ±[`POSITION_OBS_LIMIT`] for positions.
     pub fn bounds(self, i: usize) -> (f64, f64) {

@@ -178,3 +178,31 @@ pub fn config_json(obj: Option<&Bound<'_, PyAny>>, what: &str) -> PyResult<Optio
         .map_err(|e| PyValueError::new_err(format!("{what}: {e}")))?;
     Ok(Some(text.extract::<String>()?))
 }
+
+/// `reset` of a single-arm Python model: settle `arm` at `pressures` (kPa; default all 0) with
+/// noise seed `seed`, and return the position (mm) as a fresh array.
+pub fn reset_arm<'py>(
+    py: Python<'py>,
+    arm: &mut impl pcm_dynamics::Dynamics,
+    pressures: Option<&Bound<'py, PyAny>>,
+    seed: u64,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let p = pressures
+        .map(|p| read6(p, "pressures"))
+        .transpose()?
+        .unwrap_or([0.0; 6]);
+    let x = arm.reset(&p, seed).map_err(dyn_err)?;
+    Ok(array(py, &x))
+}
+
+/// `step` of a single-arm Python model: one control period under `command` (kPa); returns the
+/// position (mm) as a fresh array.
+pub fn step_arm<'py>(
+    py: Python<'py>,
+    arm: &mut impl pcm_dynamics::Dynamics,
+    command: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let c = read6(command, "command")?;
+    let x = arm.step(&c).map_err(dyn_err)?;
+    Ok(array(py, &x))
+}

@@ -133,15 +133,13 @@ impl ReachCore {
     /// pressures, whose lower bound is 0).
     #[getter]
     fn obs_high(&self) -> Vec<f64> {
-        let mode = self.env.config().obs_mode;
-        (0..mode.dim()).map(|i| mode.bounds(i).1).collect()
+        self.env.config().obs_mode.high()
     }
 
     /// Lower bound of each observation component.
     #[getter]
     fn obs_low(&self) -> Vec<f64> {
-        let mode = self.env.config().obs_mode;
-        (0..mode.dim()).map(|i| mode.bounds(i).0).collect()
+        self.env.config().obs_mode.low()
     }
 
     /// Episode length H.
@@ -377,15 +375,13 @@ impl VecCore {
     /// Lower bound of each observation component.
     #[getter]
     fn obs_low(&self) -> Vec<f64> {
-        let mode = self.env.config().obs_mode;
-        (0..mode.dim()).map(|i| mode.bounds(i).0).collect()
+        self.env.config().obs_mode.low()
     }
 
     /// Upper bound of each observation component.
     #[getter]
     fn obs_high(&self) -> Vec<f64> {
-        let mode = self.env.config().obs_mode;
-        (0..mode.dim()).map(|i| mode.bounds(i).1).collect()
+        self.env.config().obs_mode.high()
     }
 
     /// Episode length H.

@@ -10,7 +10,7 @@ use pcm_dynamics::Dynamics;
 use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyValueError};
 use pyo3::prelude::*;
 
-use crate::convert::{array, dyn_err, read6, read_floats};
+use crate::convert::{read_floats, reset_arm, step_arm};
 
 /// Map a surrogate error: a missing file → `FileNotFoundError`, other I/O → `OSError`, a bad
 /// file or configuration → `ValueError`; the message names the file.
@@ -96,12 +96,7 @@ impl PySurrogate {
         py: Python<'py>,
         pressures: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let p = pressures
-            .map(|p| read6(p, "pressures"))
-            .transpose()?
-            .unwrap_or([0.0; 6]);
-        let x = self.arm.reset(&p, 0).map_err(dyn_err)?;
-        Ok(array(py, &x))
+        reset_arm(py, &mut self.arm, pressures, 0)
     }
 
     /// One control period open loop under `command` (kPa); returns the predicted position (mm).
@@ -110,9 +105,7 @@ impl PySurrogate {
         py: Python<'py>,
         command: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let c = read6(command, "command")?;
-        let x = self.arm.step(&c).map_err(dyn_err)?;
-        Ok(array(py, &x))
+        step_arm(py, &mut self.arm, command)
     }
 
     /// Predict x_{k+1} (mm) from windows of rows k−3..k: `pressures` of shape (N, 4, 6) (kPa)

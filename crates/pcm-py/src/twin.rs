@@ -11,7 +11,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyTuple;
 
 use crate::backend::twin_config;
-use crate::convert::{array, config_json, dyn_err, env_err, read3, read6};
+use crate::convert::{array, config_json, env_err, read3, read6, reset_arm, step_arm};
 
 /// The physics twin of the two-section arm (SPEC §3). Positions in mm, pressures in kPa.
 #[pyclass(module = "pcm._pcm", name = "Twin")]
@@ -57,12 +57,7 @@ impl PyTwin {
         pressures: Option<&Bound<'py, PyAny>>,
         seed: u64,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let p = pressures
-            .map(|p| read6(p, "pressures"))
-            .transpose()?
-            .unwrap_or([0.0; 6]);
-        let x = self.twin.reset(&p, seed).map_err(dyn_err)?;
-        Ok(array(py, &x))
+        reset_arm(py, &mut self.twin, pressures, seed)
     }
 
     /// Advance one control period under the pressure set-points `command` (kPa, clamped to
@@ -72,9 +67,7 @@ impl PyTwin {
         py: Python<'py>,
         command: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let c = read6(command, "command")?;
-        let x = self.twin.step(&c).map_err(dyn_err)?;
-        Ok(array(py, &x))
+        step_arm(py, &mut self.twin, command)
     }
 
     /// Forward kinematics: the quasi-static tip (mm) at `pressures` (kPa) — no lag, hysteresis
