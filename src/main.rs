@@ -4,6 +4,7 @@
 
 mod cmd;
 mod config;
+mod dataset_mcap;
 mod paths;
 mod progress;
 

@@ -1,6 +1,9 @@
 //! `pcm train-dynamics`: train the LSTM surrogate on a babbling dataset, or evaluate one
 //! (SPEC §5).
 //!
+//! The data is a CSV dataset or a babbling run's MCAP log ([`crate::dataset_mcap`] has the
+//! rule that turns its `/pcm/command` and `/pcm/position` messages into rows).
+//!
 //! Training writes `DIR/surrogate.safetensors` (PyTorch names) and `DIR/surrogate.json`
 //! (metadata), and logs per-epoch metrics to `/train/metrics` in an MCAP log
 //! (`DIR/train-dynamics.mcap` unless `--log`). `--eval DIR` reports one-step RMSE (normalised
@@ -22,8 +25,10 @@ use std::sync::atomic::Ordering;
 /// Arguments of `pcm train-dynamics`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Babbling dataset (CSV: t,u11,u12,u13,u21,u22,u23,x,y,z), as written by `pcm babble`.
-    #[arg(long, value_name = "FILE.csv")]
+    /// Babbling dataset: the CSV (t,u11,u12,u13,u21,u22,u23,x,y,z) written by `pcm babble` or
+    /// `pcm run-hw babble`, or the MCAP log of such a run (each /pcm/command, as applied after
+    /// the safety filter, paired with the latest /pcm/position logged at or before it).
+    #[arg(long, value_name = "FILE.csv|FILE.mcap")]
     pub data: PathBuf,
     /// Output model directory (surrogate.safetensors + surrogate.json); created if missing.
     #[arg(
@@ -147,6 +152,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| out.join("train-dynamics.mcap"));
     crate::paths::check_output_path(&log_path, "log")?;
+    if same_file(&log_path, &args.data) {
+        bail!(
+            "the log {} would overwrite the data {}; give another --log",
+            log_path.display(),
+            args.data.display()
+        );
+    }
     let opts = LoggerOptions::default()
         .with_metadata("command", "train-dynamics")
         .with_metadata("data", args.data.display().to_string())
@@ -280,18 +292,29 @@ fn resolve_config(
         .map_err(|e| anyhow::anyhow!("config file {name}: [train]: {e}"))
 }
 
+/// The dataset in `path`: an MCAP log (by extension `.mcap` or by its magic bytes) through
+/// [`crate::dataset_mcap`], printing its warnings on stderr; anything else as CSV.
 fn read_data(path: &Path) -> anyhow::Result<Dataset> {
-    if path
+    let mcap_ext = path
         .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
-    {
-        bail!(
-            "{}: MCAP input is not supported by train-dynamics yet; give the CSV written by \
-             `pcm babble` (columns t,u11,u12,u13,u21,u22,u23,x,y,z)",
-            path.display()
-        );
+        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"));
+    if mcap_ext || crate::dataset_mcap::is_mcap(path) {
+        let read = crate::dataset_mcap::read(path)?;
+        eprintln!("{}", read.summary());
+        for line in read.notices() {
+            eprintln!("{line}");
+        }
+        return Ok(read.dataset);
     }
     Ok(Dataset::read_csv(path)?)
+}
+
+/// Whether `a` and `b` name the same existing file.
+fn same_file(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    }
 }
 
 /// Policy-like rollouts (200 episodes of 10 random increments of up to 100 kPa from rest)
