@@ -1,4 +1,4 @@
-//! The environment's configuration: horizon, action scale, observation mode, reward scale.
+//! The environment's configuration: horizon, action scale, observation mode, reward.
 
 use serde::{Deserialize, Serialize};
 
@@ -106,6 +106,30 @@ pub fn normalize_position(x: &[f64; 3]) -> [f64; 3] {
     out
 }
 
+/// The reward's shape as a function of the distance d = ‖x − x*‖ to the target (SPEC §6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardKind {
+    /// The paper's eq. 18: r = −d² / scale². Its slope 2d/scale² vanishes at the target, so over
+    /// a 10-step episode the last millimetres weigh little against the transient from rest.
+    #[default]
+    Squared,
+    /// r = −d / scale (not the paper's): the same ordering of positions, with a slope 1/scale
+    /// that does not vanish near the target, so the final millimetres keep their weight.
+    Distance,
+}
+
+impl RewardKind {
+    /// The reward of a measured position for a target, with the distance scale in mm.
+    pub fn eval(self, position: &[f64; 3], target: &[f64; 3], scale_mm: f64) -> f64 {
+        let d2: f64 = (0..3).map(|k| (position[k] - target[k]).powi(2)).sum();
+        match self {
+            RewardKind::Squared => -d2 / (scale_mm * scale_mm),
+            RewardKind::Distance => -d2.sqrt() / scale_mm,
+        }
+    }
+}
+
 /// Configuration of a [`crate::ReachEnv`] or [`crate::VecEnv`] (TOML/JSON via serde; unknown
 /// fields are rejected, missing ones take the paper's values).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -119,6 +143,8 @@ pub struct EnvConfig {
     pub obs_mode: ObsMode,
     /// Distance scale of the reward in mm: r = −‖x − x*‖² / scale² (paper: 100 mm).
     pub reward_scale_mm: f64,
+    /// Shape of the reward (default: the paper's squared distance).
+    pub reward: RewardKind,
 }
 
 impl Default for EnvConfig {
@@ -128,6 +154,7 @@ impl Default for EnvConfig {
             delta_u_max_kpa: 100.0,
             obs_mode: ObsMode::Pressures,
             reward_scale_mm: 100.0,
+            reward: RewardKind::Squared,
         }
     }
 }

@@ -75,8 +75,8 @@ pub mod vec;
 
 pub use backend::{AnyArm, AnyBatch, DynamicsSource};
 pub use config::{
-    normalize_position, EnvConfig, ObsMode, ACTION_DIM, MAX_OBS_DIM, POSITION_CENTER_MM,
-    POSITION_OBS_LIMIT, POSITION_SCALE_MM,
+    normalize_position, EnvConfig, ObsMode, RewardKind, ACTION_DIM, MAX_OBS_DIM,
+    POSITION_CENTER_MM, POSITION_OBS_LIMIT, POSITION_SCALE_MM,
 };
 pub use error::EnvError;
 /// B copies of a single-arm backend stepped in parallel chunks: [`pcm_dynamics::Batch`] under

@@ -4,7 +4,7 @@
 use pcm_dynamics::{Position, Pressures, N_MUSCLES};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{normalize_position, EnvConfig, ObsMode, MAX_OBS_DIM};
+use crate::config::{normalize_position, EnvConfig, ObsMode, RewardKind, MAX_OBS_DIM};
 use crate::error::EnvError;
 
 /// An observation: up to [`MAX_OBS_DIM`] values stored inline (no allocation); dereferences to a
@@ -91,7 +91,7 @@ impl StepInfo {
             position[1] - target[1],
             position[2] - target[2],
         ];
-        let distance_mm = squared_norm(&error_mm).sqrt();
+        let distance_mm = error_mm.iter().map(|e| e * e).sum::<f64>().sqrt();
         Self {
             t,
             position,
@@ -118,19 +118,10 @@ pub struct Step {
     pub info: StepInfo,
 }
 
-fn squared_norm(e: &[f64; 3]) -> f64 {
-    e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
-}
-
 /// The reward of SPEC §6 (paper eq. 18 with its typo fixed): r = −‖x − x*‖² / scale², with the
 /// scale in mm (default 100 mm), x the measured and x* the target position.
 pub fn reward(position: &Position, target: &Position, scale_mm: f64) -> f64 {
-    let e = [
-        position[0] - target[0],
-        position[1] - target[1],
-        position[2] - target[2],
-    ];
-    -squared_norm(&e) / (scale_mm * scale_mm)
+    RewardKind::Squared.eval(position, target, scale_mm)
 }
 
 /// Check that an action is finite (`arm` names the arm of a vectorised environment in the error).
@@ -186,7 +177,7 @@ pub(crate) fn outcome(
     t: usize,
 ) -> (f64, bool) {
     (
-        reward(position, target, config.reward_scale_mm),
+        config.reward.eval(position, target, config.reward_scale_mm),
         t >= config.horizon,
     )
 }

@@ -6,7 +6,8 @@ use fake::FakeArm;
 use pcm_dynamics::twin::{Twin, TwinConfig};
 use pcm_dynamics::Dynamics;
 use pcm_env::{
-    normalize_position, reward, EnvConfig, EnvError, ObsMode, ReachEnv, Task, PAPER_TASK_1,
+    normalize_position, reward, EnvConfig, EnvError, ObsMode, ReachEnv, RewardKind, Task,
+    PAPER_TASK_1,
 };
 
 fn env(noise: f64, mode: ObsMode) -> ReachEnv<FakeArm> {
@@ -40,6 +41,31 @@ fn reward_is_minus_squared_distance_over_100_mm_squared() {
     }
     assert_eq!(s.info.target, PAPER_TASK_1.target);
     assert!(!s.terminated);
+}
+
+#[test]
+fn distance_reward_option_is_minus_distance_over_scale() {
+    assert_eq!(
+        RewardKind::Distance.eval(&[3.0, 4.0, 0.0], &[0.0, 0.0, 0.0], 100.0),
+        -5.0 / 100.0
+    );
+    assert_eq!(
+        RewardKind::Squared.eval(&[3.0, 4.0, 0.0], &[0.0, 0.0, 0.0], 100.0),
+        reward(&[3.0, 4.0, 0.0], &[0.0, 0.0, 0.0], 100.0)
+    );
+    let cfg = EnvConfig {
+        reward: RewardKind::Distance,
+        ..EnvConfig::default()
+    };
+    let mut e = ReachEnv::new(FakeArm::new(0.5), cfg, PAPER_TASK_1).unwrap();
+    e.reset(Some(1), None).unwrap();
+    let s = e.step(&[0.5, 0.0, 0.2, 0.0, 0.9, 0.1]).unwrap();
+    assert!((s.reward + s.info.distance_mm / 100.0).abs() < 1e-12);
+    // Config spelling; the paper's squared reward stays the default.
+    let c: EnvConfig = serde_json::from_str(r#"{"reward": "distance"}"#).unwrap();
+    assert_eq!(c.reward, RewardKind::Distance);
+    assert_eq!(EnvConfig::default().reward, RewardKind::Squared);
+    assert!(serde_json::from_str::<EnvConfig>(r#"{"reward": "cubic"}"#).is_err());
 }
 
 #[test]

@@ -1,47 +1,71 @@
-//! The held-out experiment of SPEC §8 on the twin: meta-train (or load a checkpoint), then
-//! adapt from the meta-initialisation and from a random one on 20 held-out targets drawn from
-//! p(T) with a fixed seed; report updates to 3 mm (median, p90) and final errors.
+//! The held-out experiment of SPEC §8: meta-train (or resume a checkpoint), then adapt from the
+//! meta-initialisation and from random initialisations on held-out targets drawn from p(T) with
+//! seed 999 999 (never used in meta-training, whose tasks come from the run's seed), and on the
+//! paper's Task 1 and Task 2. Each adapted policy is also run on the twin (the transfer gap).
 //!
-//! `cargo run --release -p pcm-maml --example maml_heldout -- DIR ITERATIONS UPDATES [TASKS]
-//! [OBS_MODE]` (DIR: checkpoint directory; training resumes there if it holds one; OBS_MODE
-//! `pressures` (paper, default) or `pressures_position`).
+//! ```text
+//! cargo run --release -p pcm-maml --example maml_heldout -- dir=DIR [dynamics=twin|SURROGATE_DIR]
+//!     [iterations=300] [updates=100] [tasks=20] [random=1] [paper=1]
+//!     [train='TOML of MamlConfig fields'] [adapt='TOML of AdaptConfig fields']
+//! ```
+//!
+//! `train` applies to a new run only (a resumed run keeps its checkpoint's configuration);
+//! `reward=squared|distance` changes the adaptation environment's reward from the run's.
 
-use pcm_dynamics::twin::{Twin, TwinConfig};
-use pcm_env::{ParBatch, TaskDistribution, VecEnv};
+use pcm_dynamics::twin::TwinConfig;
+use pcm_env::{DynamicsSource, Task, TaskDistribution, VecEnv, PAPER_TASK_1, PAPER_TASK_2};
 use pcm_maml::{adapt, run_training, AdaptConfig, GaussianMlp, MamlConfig, MamlError, Trainer};
-use std::path::Path;
+use std::collections::HashMap;
+use std::path::PathBuf;
 
-fn pct(v: &mut [f64], q: f64) -> f64 {
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    let i = ((v.len() as f64 - 1.0) * q).round() as usize;
-    v[i]
+fn pct(v: &[f64], q: f64) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[((v.len() as f64 - 1.0) * q).round() as usize]
+}
+
+/// One adaptation's outcome.
+struct Outcome {
+    to3: Option<usize>,
+    at60: f64,
+    last: f64,
+    twin: f64,
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let a: Vec<String> = std::env::args().collect();
-    let dir = Path::new(a.get(1).map_or("/tmp/maml-heldout", |s| s.as_str())).to_path_buf();
-    let iters: usize = a.get(2).map_or(Ok(100), |s| s.parse())?;
-    let updates: usize = a.get(3).map_or(Ok(300), |s| s.parse())?;
-    let n_tasks: usize = a.get(4).map_or(Ok(20), |s| s.parse())?;
-    let obs_mode = pcm_env::ObsMode::from_name(a.get(5).map_or("pressures", |s| s.as_str()))?;
-    let make =
-        |n: usize| -> Result<ParBatch<Twin>, MamlError> { Ok(ParBatch::new(Twin::default(), n)) };
+    let kv: HashMap<String, String> = std::env::args()
+        .skip(1)
+        .map(|a| match a.split_once('=') {
+            Some((k, v)) => Ok((k.to_string(), v.to_string())),
+            None => Err(format!("argument {a:?}: expected key=value")),
+        })
+        .collect::<Result<_, _>>()?;
+    let get = |k: &str, d: &str| kv.get(k).cloned().unwrap_or_else(|| d.to_string());
+    let dir = PathBuf::from(get("dir", "/tmp/maml-heldout"));
+    let iters: usize = get("iterations", "300").parse()?;
+    let updates: usize = get("updates", "100").parse()?;
+    let n_tasks: usize = get("tasks", "20").parse()?;
+    let with_random = get("random", "1") == "1";
+    let with_paper = get("paper", "1") == "1";
+    let backend = DynamicsSource::open(&get("dynamics", "twin"), TwinConfig::default())?;
+    let twin = DynamicsSource::open("twin", TwinConfig::default())?;
+    let make = |n: usize| -> Result<_, MamlError> { Ok(backend.batch(n)?) };
+
     let mut tr = if dir.join("policy.safetensors").exists() {
-        Trainer::resume(&dir, Some(iters), TwinConfig::default(), make)?
+        Trainer::resume(&dir, Some(iters), backend.workspace().clone(), make)?
     } else {
-        let mut cfg = MamlConfig {
-            iterations: iters,
-            ..MamlConfig::default()
-        };
-        cfg.env.obs_mode = obs_mode;
-        Trainer::new(cfg, TwinConfig::default(), make)?
+        let mut cfg: MamlConfig = toml::from_str(&get("train", ""))?;
+        cfg.iterations = iters;
+        Trainer::new(cfg, backend.workspace().clone(), make)?
     };
+    println!("dynamics: {}", backend.describe());
     let t0 = std::time::Instant::now();
     run_training(&mut tr, &dir, None, None, |m| {
-        if m.iteration % 10 == 0 {
+        if m.iteration % 20 == 0 {
             println!(
                 "it {:4} pre {:8.3} post {:8.3} dist {:6.1} -> {:6.1} kl {:.4} trpo {:.2}s total {:.2}s",
-                m.iteration, m.pre_return, m.post_return, m.pre_distance_mm, m.post_distance_mm, m.step.kl, m.trpo_s, m.time_s
+                m.iteration, m.pre_return, m.post_return, m.pre_distance_mm, m.post_distance_mm,
+                m.step.kl, m.trpo_s, m.time_s
             );
         }
     })?;
@@ -50,54 +74,94 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         tr.iteration(),
         t0.elapsed().as_secs_f64()
     );
-    let cfg = tr.config().clone();
-    let held_out = TaskDistribution::default().sample(&TwinConfig::default(), n_tasks, 999_999)?;
-    let acfg = AdaptConfig {
-        updates,
-        alpha: cfg.alpha,
-        ..AdaptConfig::default()
+    let mut cfg = tr.config().clone();
+    if let Some(r) = kv.get("reward") {
+        cfg.env.reward = serde_json::from_value(serde_json::Value::String(r.clone()))?;
+    }
+    let mut acfg: AdaptConfig = toml::from_str(&get("adapt", ""))?;
+    acfg.updates = updates;
+    if !kv.get("adapt").is_some_and(|a| a.contains("alpha")) {
+        acfg.alpha = cfg.alpha;
+    }
+    let ls = tr.policy().log_std_offset();
+    println!(
+        "meta-policy log-std {:?}\nadaptation {acfg:?}",
+        &tr.policy().params()[ls..]
+    );
+
+    let held_out = TaskDistribution::default().sample(backend.workspace(), n_tasks, 999_999)?;
+    let mut sets: Vec<(&str, Vec<Task>)> = vec![("held-out", held_out)];
+    if with_paper {
+        sets.push(("paper", vec![PAPER_TASK_1, PAPER_TASK_2]));
+    }
+    let inits: &[&str] = if with_random {
+        &["maml", "random"]
+    } else {
+        &["maml"]
     };
-    for name in ["maml", "random"] {
-        let mut to3 = Vec::new();
-        let mut finals = Vec::new();
-        let mut reached = 0;
-        for (i, task) in held_out.iter().enumerate() {
-            let mut pol = if name == "maml" {
-                tr.policy().clone()
-            } else {
-                GaussianMlp::<f32>::init(cfg.arch(), cfg.init_log_std, 1000 + i as u64)?
-            };
-            let mut env = VecEnv::new(
-                ParBatch::new(Twin::default(), 20),
-                cfg.env,
-                &vec![*task; 20],
-            )?;
-            let mut ev = VecEnv::new(ParBatch::new(Twin::default(), 1), cfg.env, &[*task])?;
-            let c = AdaptConfig {
-                seed: i as u64,
-                ..acfg.clone()
-            };
-            let s = adapt(&mut pol, &mut env, &mut ev, &c, |_| {})?;
-            let u = s.updates_to_3mm.map_or(f64::INFINITY, |u| u as f64);
-            if s.updates_to_3mm.is_some() {
-                reached += 1;
+    for (set, tasks) in &sets {
+        for &init in inits {
+            let mut out = Vec::new();
+            for (i, task) in tasks.iter().enumerate() {
+                let mut pol = if init == "maml" {
+                    tr.policy().clone()
+                } else {
+                    GaussianMlp::<f32>::init(cfg.arch(), cfg.init_log_std, 1000 + i as u64)?
+                };
+                let n = acfg.trajectories;
+                let mut env = VecEnv::new(backend.batch(n)?, cfg.env, &vec![*task; n])?;
+                let mut ev = VecEnv::new(backend.batch(1)?, cfg.env, &[*task])?;
+                let c = AdaptConfig {
+                    seed: acfg.seed + i as u64,
+                    ..acfg.clone()
+                };
+                let s = adapt(&mut pol, &mut env, &mut ev, &c, |_| {})?;
+                let mut tw = VecEnv::new(twin.batch(1)?, cfg.env, &[*task])?;
+                let (_, e_twin, _) = pcm_maml::adapt::evaluate(&pol, &mut tw, 7)?;
+                let o = Outcome {
+                    to3: s.updates_to_3mm,
+                    at60: s.records.get(60).map_or(f64::NAN, |r| r.max_abs_error_mm),
+                    last: s.max_abs_error_mm,
+                    twin: e_twin.iter().fold(0.0, |m, e| f64::max(m, e.abs())),
+                };
+                let trace: Vec<String> = s
+                    .records
+                    .iter()
+                    .step_by(10)
+                    .map(|r| format!("{:.1}", r.max_abs_error_mm))
+                    .collect();
+                println!(
+                    "{set} {init} {i:2} {:?}: to3mm {:?} final {:.2} twin {:.2} | {}",
+                    task.target.map(|v| v.round()),
+                    o.to3,
+                    o.last,
+                    o.twin,
+                    trace.join(" ")
+                );
+                out.push(o);
             }
-            let best = s
-                .records
+            let to3: Vec<f64> = out
                 .iter()
-                .map(|r| r.max_abs_error_mm)
-                .fold(f64::INFINITY, f64::min);
+                .map(|o| o.to3.map_or(f64::INFINITY, |u| u as f64))
+                .collect();
+            let col = |f: fn(&Outcome) -> f64| out.iter().map(f).collect::<Vec<_>>();
+            let (at60, last, tw) = (col(|o| o.at60), col(|o| o.last), col(|o| o.twin));
             println!(
-                "{name} task {i:2} {:?}: to3mm {:?} plateau {} final max|e| {:.2} mm (best {:.2}) eucl {:.2}",
-                task.target.map(|v| v.round()), s.updates_to_3mm, s.updates_to_plateau, s.max_abs_error_mm, best, s.euclidean_error_mm
+                "SUMMARY {set} {init}: reached 3 mm {}/{}; updates to 3 mm median {} p90 {}; \
+                 max|e| at update 60 median {:.2} p90 {:.2}; final ({updates}) median {:.2} p90 {:.2}; \
+                 on the twin median {:.2} p90 {:.2} mm",
+                to3.iter().filter(|u| u.is_finite()).count(),
+                out.len(),
+                pct(&to3, 0.5),
+                pct(&to3, 0.9),
+                pct(&at60, 0.5),
+                pct(&at60, 0.9),
+                pct(&last, 0.5),
+                pct(&last, 0.9),
+                pct(&tw, 0.5),
+                pct(&tw, 0.9)
             );
-            to3.push(u);
-            finals.push(s.max_abs_error_mm);
         }
-        println!(
-            "SUMMARY {name}: reached 3 mm {reached}/{n_tasks}; updates to 3 mm median {} p90 {}; final max|e| median {:.2} p90 {:.2} mm",
-            pct(&mut to3.clone(), 0.5), pct(&mut to3, 0.9), pct(&mut finals.clone(), 0.5), pct(&mut finals, 0.9)
-        );
     }
     Ok(())
 }

@@ -3,13 +3,21 @@
 //!
 //! Each update samples `trajectories` episodes with the current policy, fits the linear baseline,
 //! forms normalised advantages and takes one step on L_in = −(1/N) Σ Â log π: the first
-//! `sgd_first` updates are the meta-training inner step θ ← θ − α ∇L_in (what the meta-policy was
-//! trained to profit from), the rest use the configured optimiser (Adam, as in the paper, or SGD).
+//! `sgd_first` updates (default none) are the meta-training inner step θ ← θ − α ∇L_in, the rest
+//! use the configured optimiser (Adam, as in the paper, or SGD).
+//!
+//! Defaults beyond the paper (which gives only "Adam, 20 trajectories"), chosen by the held-out
+//! experiment of bench/results/maml.md: advantages normalised per time step, and an exploration
+//! schedule that anneals the log-std from −1.5 to −3.5 over 20 updates. With the paper's
+//! per-task normalisation and the policy's own log-std the final error stalls near 10 mm: the
+//! transient's large errors dominate the normalised gradient and σ ≈ 0.2–0.5 (20–50 kPa per
+//! step) hides the last millimetres in sampling noise.
 //! After every update the mean-action policy is evaluated on one episode: its final error
 //! x_H − x* is the SPEC §8 metric.
 
 use crate::meta::{inner_eval, sgd_params};
 use crate::policy::GaussianMlp;
+use crate::returns::AdvantageNorm;
 use crate::rollout::{derive_seed, rollout, ActionMode};
 use crate::MamlError;
 use pcm_dynamics::{BatchDynamics, Position};
@@ -48,6 +56,21 @@ pub struct AdaptConfig {
     pub gamma: f64,
     /// GAE λ.
     pub gae_lambda: f64,
+    /// Normalisation of the advantages (SPEC §7: per task).
+    pub advantage_norm: AdvantageNorm,
+    /// Exploration schedule (not in the paper): when on, the policy's log-std ℓ (every
+    /// dimension) follows ℓ_u = ℓ_start + (ℓ_final − ℓ_start)·min(1, u / U) over the updates u,
+    /// overwriting its gradient steps; when off, ℓ is the initialisation's and is learned. The
+    /// same schedule for both initialisations. Why: a large ℓ explores (and escapes the dead
+    /// zones where a pressure sits clamped at 0 or p_max), a small one lets a 20-trajectory
+    /// gradient resolve the last millimetres (see bench/results/maml.md).
+    pub log_std_schedule: bool,
+    /// ℓ_start: log-std of the first update (σ = e^−1.5 ≈ 0.22, i.e. 22 kPa per step).
+    pub log_std_start: f64,
+    /// ℓ_final: log-std from update U on (σ = e^−3.5 ≈ 0.03, 3 kPa per step).
+    pub log_std_final: f64,
+    /// U: length of the anneal in updates.
+    pub log_std_anneal_updates: usize,
     /// Seed of the sampling noise and the environment noise.
     pub seed: u64,
 }
@@ -59,16 +82,27 @@ impl Default for AdaptConfig {
             trajectories: 20,
             optimizer: Optimizer::Adam,
             lr: 1e-3,
-            sgd_first: 1,
+            sgd_first: 0,
             alpha: 0.1,
             gamma: 0.99,
             gae_lambda: 1.0,
+            advantage_norm: AdvantageNorm::PerStep,
+            log_std_schedule: true,
+            log_std_start: -1.5,
+            log_std_final: -3.5,
+            log_std_anneal_updates: 20,
             seed: 0,
         }
     }
 }
 
 impl AdaptConfig {
+    /// The scheduled log-std of update u: ℓ_start + (ℓ_final − ℓ_start)·min(1, u / U).
+    pub fn log_std_at(&self, u: usize) -> f64 {
+        let f = (u as f64 / self.log_std_anneal_updates.max(1) as f64).min(1.0);
+        self.log_std_start + (self.log_std_final - self.log_std_start) * f
+    }
+
     /// Check every field; the message names the field and the value.
     pub fn validate(&self) -> Result<(), MamlError> {
         let bad = |f: &str, v: String, want: &str| {
@@ -80,6 +114,14 @@ impl AdaptConfig {
         for (f, v) in [("lr", self.lr), ("alpha", self.alpha)] {
             if !(v.is_finite() && v > 0.0) {
                 return bad(f, v.to_string(), "a finite value > 0");
+            }
+        }
+        for (f, v) in [
+            ("log_std_start", self.log_std_start),
+            ("log_std_final", self.log_std_final),
+        ] {
+            if !(v.is_finite() && (-20.0..=5.0).contains(&v)) {
+                return bad(f, v.to_string(), "a log-std in [-20, 5]");
             }
         }
         if !(0.0..=1.0).contains(&self.gamma) {
@@ -198,6 +240,13 @@ pub fn adapt<B: BatchDynamics, E: BatchDynamics, T: Float>(
             cfg.trajectories
         )));
     }
+    let set_log_std = |pol: &mut GaussianMlp<T>, u: usize| {
+        if cfg.log_std_schedule {
+            let o = pol.log_std_offset();
+            pol.params_mut()[o..].fill(T::from_f64(cfg.log_std_at(u)));
+        }
+    };
+    set_log_std(pol, 0);
     let start = Instant::now();
     let mut adam = Adam::<T>::new(
         AdamConfig {
@@ -232,7 +281,7 @@ pub fn adapt<B: BatchDynamics, E: BatchDynamics, T: Float>(
         if u == cfg.updates {
             break;
         }
-        let samples = batch.to_samples::<T>(cfg.gamma, cfg.gae_lambda)?;
+        let samples = batch.to_samples::<T>(cfg.gamma, cfg.gae_lambda, cfg.advantage_norm)?;
         let inner = inner_eval(pol, &samples)?;
         if !(inner.loss.is_finite() && pcm_num::all_finite(&inner.grad)) {
             // A non-finite gradient never reaches the policy: skip this update.
@@ -245,6 +294,7 @@ pub fn adapt<B: BatchDynamics, E: BatchDynamics, T: Float>(
             adam.step(pol.params_mut(), &inner.grad)
                 .map_err(|e| MamlError::Config(e.to_string()))?;
         }
+        set_log_std(pol, u + 1);
     }
     let last = records
         .last()
@@ -299,5 +349,63 @@ mod tests {
         .unwrap_err();
         assert!(e.to_string().contains("lr"), "{e}");
         assert!(toml::from_str::<AdaptConfig>("updates = 3\nfoo = 1").is_err());
+        let e = AdaptConfig {
+            log_std_final: f64::NAN,
+            ..AdaptConfig::default()
+        }
+        .validate()
+        .unwrap_err();
+        assert!(e.to_string().contains("log_std_final"), "{e}");
+    }
+
+    fn small_env(n: usize) -> VecEnv<pcm_dynamics::Batch<pcm_dynamics::twin::Twin>> {
+        use pcm_dynamics::twin::Twin;
+        let b = pcm_dynamics::Batch::new(Twin::default(), n);
+        VecEnv::new(
+            b,
+            pcm_env::EnvConfig::default(),
+            &vec![pcm_env::PAPER_TASK_1; n],
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn exploration_schedule_owns_the_log_std() {
+        let cfg = AdaptConfig {
+            updates: 3,
+            trajectories: 4,
+            log_std_start: -1.0,
+            log_std_final: -3.0,
+            log_std_anneal_updates: 2,
+            ..AdaptConfig::default()
+        };
+        assert_eq!(cfg.log_std_at(0), -1.0);
+        assert_eq!(cfg.log_std_at(1), -2.0);
+        assert_eq!(cfg.log_std_at(2), -3.0);
+        assert_eq!(cfg.log_std_at(50), -3.0);
+        let arch = crate::Arch {
+            obs_dim: 6,
+            hidden: vec![8],
+            act_dim: 6,
+        };
+        let init = GaussianMlp::<f64>::init(arch, 0.0, 1).unwrap();
+        let run = |cfg: &AdaptConfig| {
+            let mut pol = init.clone();
+            let (mut env, mut ev) = (small_env(cfg.trajectories), small_env(1));
+            let mut seen = Vec::new();
+            adapt(&mut pol, &mut env, &mut ev, cfg, |r| seen.push(r.update)).unwrap();
+            assert_eq!(seen, vec![0, 1, 2, 3]);
+            let o = pol.log_std_offset();
+            pol.params()[o..].to_vec()
+        };
+        // On: after the anneal every dimension sits at ℓ_final exactly.
+        assert!(run(&cfg).iter().all(|&l| l == -3.0));
+        // Off: the log-std is learned from the initialisation's 0.
+        let off = run(&AdaptConfig {
+            log_std_schedule: false,
+            ..cfg.clone()
+        });
+        assert!(off.iter().all(|&l| l != -3.0 && l.abs() < 0.1), "{off:?}");
+        assert!(off.iter().any(|&l| l != 0.0), "{off:?}");
     }
 }

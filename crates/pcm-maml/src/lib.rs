@@ -33,5 +33,6 @@ pub use adapt::{adapt, AdaptConfig, AdaptSummary, Optimizer, UpdateRecord};
 pub use error::MamlError;
 pub use meta::{trpo_step, MetaProblem, Samples, StepReport, TrpoConfig};
 pub use policy::{mean_kl, Arch, Backward, Forward, GaussianMlp, RForward};
+pub use returns::AdvantageNorm;
 pub use rollout::{rollout, ActionMode, Rollout};
 pub use trainer::{run_training, IterationMetrics, MamlConfig, Trainer};

@@ -43,6 +43,45 @@ pub fn gae(rewards: &[f64], values: &[f64], horizon: usize, gamma: f64, lambda: 
     out
 }
 
+/// How advantages are normalised before the policy gradient (SPEC §7: per task).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AdvantageNorm {
+    /// One mean and standard deviation over all N·H samples of the task (SPEC §7).
+    #[default]
+    Task,
+    /// One mean and standard deviation per time step t over the task's N trajectories (not the
+    /// paper's): Â_{n,t} ← (Â_{n,t} − mean_n Â_{·,t}) / std_n Â_{·,t}. Every step of the episode
+    /// then weighs the same in the gradient, instead of the transient's large errors drowning
+    /// the final steps' small ones.
+    PerStep,
+}
+
+impl AdvantageNorm {
+    /// Normalise trajectory-major advantages (`adv[n·H + t]`) in place.
+    pub fn apply(self, adv: &mut [f64], horizon: usize) {
+        match self {
+            AdvantageNorm::Task => normalize(adv),
+            AdvantageNorm::PerStep => {
+                if horizon == 0 {
+                    return;
+                }
+                let n = adv.len() / horizon;
+                let mut col = vec![0.0; n];
+                for t in 0..horizon {
+                    for (c, row) in col.iter_mut().zip(adv.chunks(horizon)) {
+                        *c = row[t];
+                    }
+                    normalize(&mut col);
+                    for (c, row) in col.iter().zip(adv.chunks_mut(horizon)) {
+                        row[t] = *c;
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// Normalise in place to zero mean and unit standard deviation: (Â − mean)/(std + 10⁻⁸).
 pub fn normalize(adv: &mut [f64]) {
     if adv.is_empty() {
@@ -96,5 +135,34 @@ mod tests {
         let mut c = vec![2.0; 4];
         normalize(&mut c);
         assert!(c.iter().all(|x| x.abs() < 1e-6 && x.is_finite()));
+    }
+
+    #[test]
+    fn per_step_normalisation_standardises_every_time_step() {
+        // 4 trajectories of H = 3: step 0 has large spread, step 2 a tiny one.
+        let h = 3;
+        let mut a = vec![
+            100.0, 1.0, 0.01, -50.0, 2.0, 0.03, 20.0, -1.0, -0.02, 0.0, 0.5, 0.0,
+        ];
+        let mut whole = a.clone();
+        AdvantageNorm::PerStep.apply(&mut a, h);
+        for t in 0..h {
+            let col: Vec<f64> = (0..4).map(|n| a[n * h + t]).collect();
+            let m = col.iter().sum::<f64>() / 4.0;
+            let v = col.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / 4.0;
+            assert!(
+                m.abs() < 1e-12 && (v - 1.0).abs() < 1e-5,
+                "step {t}: {m} {v}"
+            );
+        }
+        // Per task, the last step's spread stays tiny next to the first's.
+        AdvantageNorm::Task.apply(&mut whole, h);
+        let spread = |t: usize| {
+            let c: Vec<f64> = (0..4).map(|n| whole[n * h + t]).collect();
+            c.iter().copied().fold(f64::MIN, f64::max) - c.iter().copied().fold(f64::MAX, f64::min)
+        };
+        assert!(spread(2) < 0.01 * spread(0), "{} {}", spread(0), spread(2));
+        // The order of advantages within a step is kept.
+        assert!(a[0] > a[6] && a[6] > a[9] && a[9] > a[3]);
     }
 }

@@ -7,7 +7,7 @@
 use crate::baseline::LinearBaseline;
 use crate::meta::Samples;
 use crate::policy::GaussianMlp;
-use crate::returns::{discounted_returns, gae, normalize};
+use crate::returns::{discounted_returns, gae, AdvantageNorm};
 use crate::MamlError;
 use pcm_dynamics::{BatchDynamics, Position};
 use pcm_env::VecEnv;
@@ -82,12 +82,17 @@ impl Rollout {
 
     /// Training samples: discounted returns (γ), the linear baseline fitted on them, GAE(λ)
     /// advantages normalised to zero mean and unit variance.
-    pub fn to_samples<T: Float>(&self, gamma: f64, lambda: f64) -> Result<Samples<T>, MamlError> {
+    pub fn to_samples<T: Float>(
+        &self,
+        gamma: f64,
+        lambda: f64,
+        norm: AdvantageNorm,
+    ) -> Result<Samples<T>, MamlError> {
         let ret = discounted_returns(&self.rewards, self.horizon, gamma);
         let base = LinearBaseline::fit(&self.obs, &ret, self.obs_dim, self.horizon)?;
         let values = base.predict(&self.obs);
         let mut adv = gae(&self.rewards, &values, self.horizon, gamma, lambda);
-        normalize(&mut adv);
+        norm.apply(&mut adv, self.horizon);
         if !adv.iter().all(|a| a.is_finite()) {
             return Err(MamlError::NonFinite("advantages".into()));
         }

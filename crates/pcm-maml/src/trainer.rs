@@ -9,6 +9,7 @@
 use crate::checkpoint::{self, PolicyMeta};
 use crate::meta::{inner_eval, sgd_params, trpo_step, Samples, StepReport, TrpoConfig};
 use crate::policy::{Arch, GaussianMlp};
+use crate::returns::AdvantageNorm;
 use crate::rollout::{derive_seed, rollout, ActionMode, Rollout};
 use crate::MamlError;
 use pcm_dynamics::twin::TwinConfig;
@@ -24,7 +25,8 @@ use std::time::Instant;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MamlConfig {
-    /// Meta-iterations in total.
+    /// Meta-iterations in total (default 300: ≈ 4 min on 2 cores, enough for the held-out
+    /// result of bench/results/maml.md).
     pub iterations: usize,
     /// Tasks per meta-batch n.
     pub meta_batch: usize,
@@ -36,6 +38,8 @@ pub struct MamlConfig {
     pub gamma: f64,
     /// GAE λ.
     pub gae_lambda: f64,
+    /// Normalisation of the advantages (SPEC §7: per task).
+    pub advantage_norm: AdvantageNorm,
     /// KL radius δ of the outer step.
     pub max_kl: f64,
     /// Conjugate-gradient iterations.
@@ -67,12 +71,13 @@ pub struct MamlConfig {
 impl Default for MamlConfig {
     fn default() -> Self {
         Self {
-            iterations: 100,
+            iterations: 300,
             meta_batch: 20,
             trajectories: 20,
             alpha: 0.1,
             gamma: 0.99,
             gae_lambda: 1.0,
+            advantage_norm: AdvantageNorm::Task,
             max_kl: 0.01,
             cg_iters: 10,
             cg_damping: 1e-5,
@@ -353,6 +358,7 @@ impl<B: BatchDynamics> Trainer<B> {
         let cfg = &self.cfg;
         let seed = cfg.seed;
         let (gamma, lambda, alpha) = (cfg.gamma, cfg.gae_lambda, cfg.alpha);
+        let norm = cfg.advantage_norm;
 
         // 1. A meta-batch of targets from p(T).
         let tasks = self.sample_tasks(it)?;
@@ -374,7 +380,7 @@ impl<B: BatchDynamics> Trainer<B> {
                     derive_seed(seed, &[it, i, 0]),
                     ActionMode::Sample(derive_seed(seed, &[it, i, 1])),
                 )?;
-                let d_in: Samples<f32> = pre.to_samples(gamma, lambda)?;
+                let d_in: Samples<f32> = pre.to_samples(gamma, lambda, norm)?;
                 let inner = inner_eval(pol, &d_in)?;
                 let adapted = pol.with_params(sgd_params(pol.params(), &inner.grad, alpha))?;
                 let post = rollout(
@@ -383,7 +389,7 @@ impl<B: BatchDynamics> Trainer<B> {
                     derive_seed(seed, &[it, i, 2]),
                     ActionMode::Sample(derive_seed(seed, &[it, i, 3])),
                 )?;
-                let d_out: Samples<f32> = post.to_samples(gamma, lambda)?;
+                let d_out: Samples<f32> = post.to_samples(gamma, lambda, norm)?;
                 Ok((
                     (d_in, d_out),
                     [

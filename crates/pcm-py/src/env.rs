@@ -27,6 +27,7 @@ fn env_config(
         delta_u_max_kpa,
         obs_mode: ObsMode::from_name(obs_mode).map_err(env_err)?,
         reward_scale_mm,
+        ..EnvConfig::default()
     };
     cfg.validate().map_err(env_err)?;
     Ok(cfg)

@@ -158,7 +158,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if u == args.updates {
             break;
         }
-        let samples = batch.to_samples::<f32>(defaults.gamma, defaults.gae_lambda)?;
+        let samples = batch.to_samples::<f32>(
+            defaults.gamma,
+            defaults.gae_lambda,
+            defaults.advantage_norm,
+        )?;
         let inner = inner_eval(&pol, &samples)?;
         if inner.loss.is_finite() && inner.grad.iter().all(|g| g.is_finite()) {
             let p = sgd_params(pol.params(), &inner.grad, alpha);
