@@ -5,8 +5,8 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pcm_dynamics::twin::TwinConfig;
 use pcm_dynamics::Pressures;
 use pcm_env::{
-    AnyArm, AnyBatch, Autoreset, EnvConfig, ObsMode, ReachEnv, StepInfo, Task, TaskDistribution,
-    VecEnv, VecStep, MAX_OBS_DIM, PAPER_TASK_1,
+    AnyArm, AnyBatch, Autoreset, EnvConfig, ObsMode, ReachEnv, RewardKind, StepInfo, Task,
+    TaskDistribution, VecEnv, VecStep, MAX_OBS_DIM, PAPER_TASK_1,
 };
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -21,13 +21,23 @@ fn env_config(
     horizon: usize,
     delta_u_max_kpa: f64,
     reward_scale_mm: f64,
+    reward: &str,
 ) -> PyResult<EnvConfig> {
+    let reward = match reward {
+        "squared" => RewardKind::Squared,
+        "distance" => RewardKind::Distance,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "reward={other:?}: expected \"squared\" (the paper's) or \"distance\""
+            )))
+        }
+    };
     let cfg = EnvConfig {
         horizon,
         delta_u_max_kpa,
         obs_mode: ObsMode::from_name(obs_mode).map_err(env_err)?,
         reward_scale_mm,
-        ..EnvConfig::default()
+        reward,
     };
     cfg.validate().map_err(env_err)?;
     Ok(cfg)
@@ -92,7 +102,7 @@ impl ReachCore {
     #[new]
     #[pyo3(signature = (dynamics = "twin", target = None, task_seed = None, obs_mode = "pressures",
         horizon = 10, delta_u_max_kpa = 100.0, reward_scale_mm = 100.0, twin_config = None,
-        resample_task = false))]
+        resample_task = false, reward = "squared"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -105,8 +115,9 @@ impl ReachCore {
         reward_scale_mm: f64,
         twin_config: Option<&Bound<'_, PyAny>>,
         resample_task: bool,
+        reward: &str,
     ) -> PyResult<Self> {
-        let cfg = env_config(obs_mode, horizon, delta_u_max_kpa, reward_scale_mm)?;
+        let cfg = env_config(obs_mode, horizon, delta_u_max_kpa, reward_scale_mm, reward)?;
         let src = source(
             py,
             dynamics,
@@ -323,7 +334,7 @@ impl VecCore {
     #[new]
     #[pyo3(signature = (num_envs, dynamics = "twin", targets = None, task_seed = None,
         obs_mode = "pressures", horizon = 10, delta_u_max_kpa = 100.0, reward_scale_mm = 100.0,
-        twin_config = None, autoreset_mode = "NextStep"))]
+        twin_config = None, autoreset_mode = "NextStep", reward = "squared"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -337,11 +348,12 @@ impl VecCore {
         reward_scale_mm: f64,
         twin_config: Option<&Bound<'_, PyAny>>,
         autoreset_mode: &str,
+        reward: &str,
     ) -> PyResult<Self> {
         if num_envs == 0 {
             return Err(PyValueError::new_err("num_envs must be ≥ 1"));
         }
-        let cfg = env_config(obs_mode, horizon, delta_u_max_kpa, reward_scale_mm)?;
+        let cfg = env_config(obs_mode, horizon, delta_u_max_kpa, reward_scale_mm, reward)?;
         let mode = parse_autoreset(autoreset_mode)?;
         let src = source(
             py,

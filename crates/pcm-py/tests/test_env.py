@@ -244,3 +244,25 @@ def test_spec_recreates_a_directly_built_env() -> None:
     assert again.unwrapped.horizon == 5
     np.testing.assert_array_equal(again.unwrapped.target, [10.0, 20.0, 700.0])
     assert again.observation_space == env.observation_space
+
+
+def test_reward_option_distance_and_bad_name() -> None:
+    target = (0.0, 80.0, 740.0)
+    action = np.full(6, 0.3, dtype=np.float32)
+    rewards = {}
+    for kind in ("squared", "distance"):
+        env = pcm.ReachEnv(target=target, reward=kind)
+        env.reset(seed=3)
+        _, r, _, _, info = env.step(action)
+        rewards[kind] = (r, info["distance"])
+    r_sq, d = rewards["squared"]
+    r_d, d2 = rewards["distance"]
+    assert d == pytest.approx(d2)
+    assert r_sq == pytest.approx(-(d**2) / 100.0**2)
+    assert r_d == pytest.approx(-d / 100.0)
+    venv = pcm.VecReachEnv(2, targets=target, reward="distance")
+    venv.reset(seed=3)
+    _, rv, _, _, _ = venv.step(np.stack([action, action]))
+    assert rv[0] == pytest.approx(r_d)
+    with pytest.raises(ValueError, match="reward"):
+        pcm.ReachEnv(reward="cubic")

@@ -28,6 +28,7 @@ class ReachCore:
         reward_scale_mm: float = 100.0,
         twin_config: dict[str, Any] | None = None,
         resample_task: bool = False,
+        reward: str = "squared",
     ) -> None: ...
     @property
     def obs_dim(self) -> int: ...
@@ -74,6 +75,7 @@ class VecCore:
         reward_scale_mm: float = 100.0,
         twin_config: dict[str, Any] | None = None,
         autoreset_mode: str = "NextStep",
+        reward: str = "squared",
     ) -> None: ...
     @property
     def num_envs(self) -> int: ...

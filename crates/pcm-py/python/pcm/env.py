@@ -63,6 +63,7 @@ class ReachEnv(gym.Env[np.ndarray, np.ndarray]):
         horizon: episode length H.
         delta_u_max_kpa: pressure change of a full action (kPa).
         reward_scale_mm: distance scale of the reward (mm).
+        reward: ``"squared"`` (the paper's eq. 18, −d²/scale²) or ``"distance"`` (−d/scale).
         twin_config: twin parameters (dict of TwinConfig fields) for ``dynamics="twin"``.
         resample_task: draw a new reachable target from the task distribution at every reset
             (seeded by the episode), e.g. for goal-conditioned training.
@@ -83,6 +84,7 @@ class ReachEnv(gym.Env[np.ndarray, np.ndarray]):
         twin_config: dict[str, Any] | None = None,
         resample_task: bool = False,
         render_mode: str | None = None,
+        reward: str = "squared",
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode={render_mode!r}: pcm/Reach-v0 has no render modes")
@@ -97,6 +99,7 @@ class ReachEnv(gym.Env[np.ndarray, np.ndarray]):
             reward_scale_mm,
             twin_config,
             bool(resample_task),
+            reward=reward,
         )
         self.observation_space = spaces.Box(
             low=np.asarray(self._core.obs_low, dtype=np.float32),
@@ -118,6 +121,7 @@ class ReachEnv(gym.Env[np.ndarray, np.ndarray]):
                 "reward_scale_mm": reward_scale_mm,
                 "twin_config": twin_config,
                 "resample_task": resample_task,
+                "reward": reward,
             }
             self.spec = dataclasses.replace(gym.spec(ENV_ID), kwargs=kwargs)
 
@@ -205,6 +209,7 @@ class VecReachEnv(VectorEnv):
         twin_config: dict[str, Any] | None = None,
         autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
+        reward: str = "squared",
         **kwargs: Any,
     ) -> None:
         if render_mode is not None:
@@ -229,6 +234,7 @@ class VecReachEnv(VectorEnv):
             reward_scale_mm,
             twin_config,
             mode.value,
+            reward=reward,
         )
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
         self.autoreset_mode = mode
