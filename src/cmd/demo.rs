@@ -62,23 +62,22 @@ struct Preset {
 
 fn preset(name: &str, seed: u64) -> anyhow::Result<Preset> {
     match name {
+        // The full pipeline at the defaults except meta-training length: ≈ 3 min on 2 cores.
         "quick" => Ok(Preset {
-            babble_samples: 6000,
-            surrogate_epochs: 4,
+            babble_samples: 21_000,
+            surrogate_epochs: 30,
             meta: MamlConfig {
-                iterations: 40,
-                meta_batch: 10,
-                checkpoint_every: 10,
+                iterations: 100,
                 seed,
                 ..MamlConfig::default()
             },
-            updates: 60,
+            updates: 100,
         }),
+        // The defaults throughout (300 meta-iterations) and the paper's longer adaptation.
         "paper" => Ok(Preset {
             babble_samples: 21_000,
             surrogate_epochs: 30,
             meta: MamlConfig {
-                iterations: 300,
                 seed,
                 ..MamlConfig::default()
             },
