@@ -32,7 +32,8 @@ pub struct Args {
     /// Seed of the sampling and of the random initialisation (overrides the config file).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Optimiser after the first SGD update(s): `adam` (paper) or `sgd`.
+    /// Optimiser of the updates (after the first `sgd_first` SGD steps, none by default): `adam`
+    /// (paper) or `sgd`.
     #[arg(long)]
     pub optimizer: Option<String>,
     /// Adam learning rate (overrides the config file).
