@@ -248,11 +248,11 @@ fn crash_child(path: &str) -> ! {
         )
         .expect("log");
         k += 1;
-        if k % 250 == 0 {
+        if k.is_multiple_of(250) {
             log.flush().expect("flush");
             println!("flushed {}", log.stats().messages);
         }
-        if k % 50 == 0 {
+        if k.is_multiple_of(50) {
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
     }

@@ -89,7 +89,7 @@ fn sigkill_and_resume_equals_the_uninterrupted_run() {
     child.kill().unwrap(); // SIGKILL on Unix
     child.wait().unwrap();
     let k = checkpoint_iteration(&killed).unwrap();
-    assert!(k >= 2 && k % 2 == 0, "checkpoint at iteration {k}");
+    assert!(k >= 2 && k.is_multiple_of(2), "checkpoint at iteration {k}");
     // Resume to k + 2, and compare with an uninterrupted run to k + 2.
     pcm()
         .args([

@@ -449,7 +449,7 @@ pub fn run_training<B: BatchDynamics>(
                 .map_err(|e| MamlError::Log(e.to_string()))?;
         }
         on_iteration(&m);
-        if every > 0 && trainer.iteration() % every == 0 {
+        if every > 0 && trainer.iteration().is_multiple_of(every) {
             trainer.save(out_dir)?;
         }
     }

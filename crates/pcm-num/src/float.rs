@@ -85,6 +85,31 @@ pub trait Float:
         }
     }
 
+    /// The fused LSTM cell step over one window (see [`crate::lstm_cell`], which checks the
+    /// slice lengths): exact `std` arithmetic for `f64`, a fast vectorised kernel for `f32`.
+    #[doc(hidden)]
+    fn lstm_cell_slice(
+        a: &[Self],
+        bias: &[Self],
+        c: &mut [Self],
+        h: &mut [Self],
+        first: bool,
+        flush: Self,
+    ) {
+        crate::cell::cell_generic(a, bias, c, h, first, flush);
+    }
+
+    /// Hook used by [`crate::gemm_rows`] (shapes already checked).
+    #[doc(hidden)]
+    fn gemm_rows_hook(
+        a: crate::View<'_, Self>,
+        b: crate::View<'_, Self>,
+        c: crate::ViewMut<'_, Self>,
+        accumulate: bool,
+    ) {
+        crate::rows::rows_generic(a, b, c, accumulate);
+    }
+
     /// Hook used by [`crate::gemm`]: `dst ← alpha·lhs·rhs (+ dst if accumulate)` in faer.
     #[doc(hidden)]
     fn faer_matmul(
@@ -173,6 +198,24 @@ impl_float!(
     },
     fn tanh_slice(x: &mut [Self]) {
         crate::act::tanh_slice_f32(x)
+    },
+    fn lstm_cell_slice(
+        a: &[Self],
+        bias: &[Self],
+        c: &mut [Self],
+        h: &mut [Self],
+        first: bool,
+        flush: Self,
+    ) {
+        crate::cell::cell_f32(a, bias, c, h, first, flush)
+    },
+    fn gemm_rows_hook(
+        a: crate::View<'_, Self>,
+        b: crate::View<'_, Self>,
+        c: crate::ViewMut<'_, Self>,
+        accumulate: bool,
+    ) {
+        crate::rows::rows_f32(a, b, c, accumulate)
     }
 );
 impl_float!(f64, "f64");

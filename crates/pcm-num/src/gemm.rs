@@ -75,6 +75,24 @@ impl<'a, T: Float> View<'a, T> {
         }
     }
 
+    /// Whether the view is used transposed.
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    pub(crate) fn is_transposed(&self) -> bool {
+        self.trans
+    }
+
+    /// Distance between the starts of two stored rows.
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    pub(crate) fn stride(&self) -> usize {
+        self.stride
+    }
+
+    /// The stored elements.
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    pub(crate) fn data(&self) -> &'a [T] {
+        self.data
+    }
+
     fn faer(&self) -> faer::MatRef<'a, T> {
         let m = faer::MatRef::from_row_major_slice_with_stride(
             &self.data[..required_len(self.rows, self.cols, self.stride)],
@@ -138,6 +156,18 @@ impl<'a, T: Float> ViewMut<'a, T> {
     /// Number of columns.
     pub fn cols(&self) -> usize {
         self.cols
+    }
+
+    /// Distance between the starts of two rows.
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    pub(crate) fn stride(&self) -> usize {
+        self.stride
+    }
+
+    /// The elements, from (0, 0) on.
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    pub(crate) fn into_data(self) -> &'a mut [T] {
+        self.data
     }
 }
 

@@ -5,9 +5,13 @@
 //!
 //! - [`gemm`]: `C ← α·op(A)·op(B) + β·C` on row-major slices ([`View`], [`ViewMut`]), with
 //!   transposes as flags ([`View::t`]); a thin wrapper over `faer::linalg::matmul::matmul`.
+//! - [`gemm_rows`]: `C ← A·B (+ C)` for a few rows against a cache-resident B (the gate
+//!   products of batched inference; an AVX-512 kernel for f32 where available).
 //! - [`Adam`] with [`AdamConfig`], and the step-decay learning-rate schedule [`StepDecay`].
 //! - Activations over slices: [`sigmoid_inplace`], [`tanh_inplace`] (fast vectorised f32,
 //!   exact f64).
+//! - The fused LSTM cell step of inference, [`lstm_cell`] (bias, gate nonlinearities, cell
+//!   update and hidden output in one pass; AVX-512 for f32 where available).
 //! - Small vector kernels: [`dot`], [`axpy`], [`scale`], [`sum_sq`], [`all_finite`].
 //!
 //! Shape mismatches in [`gemm`] are programming errors and panic (documented per function);
@@ -16,15 +20,19 @@
 
 mod act;
 mod adam;
+mod cell;
 mod float;
 mod gemm;
+mod rows;
 mod vec;
 
 pub use act::{sigmoid_inplace, tanh_inplace, SIGMOID_FLUSH};
 pub use adam::{Adam, AdamConfig, StepDecay};
+pub use cell::lstm_cell;
 pub use faer::Par;
 pub use float::Float;
 pub use gemm::{gemm, View, ViewMut};
+pub use rows::gemm_rows;
 pub use vec::{all_finite, axpy, dot, scale, sum_sq};
 
 use thiserror::Error;

@@ -332,3 +332,45 @@ impl BatchDynamics for SurrogateBatch {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::surrogate::Variant;
+
+    /// The real network size (H = 200) for batch sizes around the thread split (batches of
+    /// ≥ 2·PAR_MIN_ARMS arms are split in blocks when rayon has several threads) and the
+    /// 5-row tiles of the product: every arm of a batch follows the same arm stepped alone.
+    #[test]
+    fn batches_around_the_block_split_match_single_arms() {
+        let m = Arc::new(SurrogateModel::untrained(Variant::Narx, 200, 5));
+        let single = Surrogate::from_shared(Arc::clone(&m));
+        for n in [
+            PAR_MIN_ARMS - 1,
+            2 * PAR_MIN_ARMS - 1,
+            2 * PAR_MIN_ARMS,
+            2 * PAR_MIN_ARMS + 1,
+            33,
+        ] {
+            let mut batch = SurrogateBatch::new(Arc::clone(&m), n);
+            let mut arms: Vec<Surrogate> = (0..n).map(|_| single.clone()).collect();
+            let mut pos = vec![[0.0; 3]; n];
+            for k in 0..4 {
+                let cmds: Vec<Pressures> = (0..n)
+                    .map(|i| std::array::from_fn(|j| ((i * 37 + j * 11 + k * 53) % 600) as f64))
+                    .collect();
+                batch.step_all(&cmds, &mut pos).unwrap();
+                for (i, arm) in arms.iter_mut().enumerate() {
+                    let s = arm.step(&cmds[i]).unwrap();
+                    for a in 0..3 {
+                        assert!(
+                            (s[a] - pos[i][a]).abs() <= 1e-5 * (1.0 + s[a].abs()),
+                            "B={n} arm {i} step {k}: {s:?} vs {:?}",
+                            pos[i]
+                        );
+                    }
+                }
+            }
+        }
+    }
+}

@@ -17,7 +17,9 @@
 //! input rows of Wt are used (h_{−1} = 0). The head is stored as `Vt = Vᵀ` (H × O).
 //! The flat parameter vector is `[Wt, b, Vt, c]` ([`LstmShape`] gives the offsets).
 
-use pcm_num::{gemm, sigmoid_inplace, tanh_inplace, Float, Par, View, ViewMut};
+use pcm_num::{
+    gemm, gemm_rows, lstm_cell, sigmoid_inplace, tanh_inplace, Float, Par, View, ViewMut,
+};
 use rand::Rng;
 
 /// |v| below which cell states and gate gradients are set to 0: keeps every number the
@@ -155,7 +157,10 @@ impl<T: Float> Lstm<T> {
     ///
     /// `x` holds the inputs window-major: `x[(w·S + t)·I + i]`; `out` receives the outputs,
     /// `out[w·O + o]`. In a training workspace, every step's activations stay in `ws` for
-    /// [`Lstm::backward`].
+    /// [`Lstm::backward`]. An inference workspace takes the fast path: the gate products by
+    /// [`pcm_num::gemm_rows`] (no per-call packing of Wt) and bias, nonlinearities, cell update
+    /// and h_t in one pass per window by [`pcm_num::lstm_cell`]; same equations, f32 results
+    /// within rounding (≈ 1e-7) of the training path's.
     ///
     /// # Panics
     /// If `batch > ws.capacity()` or the slices are shorter than `batch` windows need.
@@ -187,24 +192,27 @@ impl<T: Float> Lstm<T> {
             let g_off = gs * cap * g4;
             let gates = &mut ws.gates[g_off..g_off + batch * g4];
             let z = &ws.z[z_off..z_off + batch * zw];
-            if t == 0 {
-                gemm(
-                    T::ONE,
+            // A_t = Z_t · Wt; at t = 0 only the input rows (h_{−1} = 0).
+            let (za, wa) = if t == 0 {
+                (
                     View::with_stride(z, batch, ni, zw),
                     View::new(&wt[..ni * g4], ni, g4),
+                )
+            } else {
+                (View::new(z, batch, zw), View::new(wt, zw, g4))
+            };
+            if ws.train {
+                gemm(
+                    T::ONE,
+                    za,
+                    wa,
                     T::ZERO,
                     ViewMut::new(gates, batch, g4),
                     Par::Seq,
                 );
             } else {
-                gemm(
-                    T::ONE,
-                    View::new(z, batch, zw),
-                    View::new(wt, zw, g4),
-                    T::ZERO,
-                    ViewMut::new(gates, batch, g4),
-                    Par::Seq,
-                );
+                // Inference: the small-m kernel (reads Wt in place, no packing per call).
+                gemm_rows(za, wa, ViewMut::new(gates, batch, g4), false);
             }
             // Nonlinearities and the cell update, window by window.
             let c_prev_off = if ws.train && t > 0 {
@@ -218,6 +226,20 @@ impl<T: Float> Lstm<T> {
             } else {
                 None
             };
+            if !ws.train {
+                // Inference: bias, nonlinearities, cell update and h_t in one fused pass per
+                // window; c_t overwrites c_{t−1}, h_t goes straight into Z_{t+1} (or h_last).
+                for w in 0..batch {
+                    let row = &ws.gates[g_off + w * g4..g_off + (w + 1) * g4];
+                    let cw = &mut ws.c[w * nh..(w + 1) * nh];
+                    let hdst: &mut [T] = match next_z_off {
+                        Some(nz) => &mut ws.z[nz + w * zw + ni..nz + (w + 1) * zw],
+                        None => &mut ws.h_last[w * nh..(w + 1) * nh],
+                    };
+                    lstm_cell(row, bias, cw, hdst, t == 0, T::from_f64(FLUSH));
+                }
+                continue;
+            }
             for w in 0..batch {
                 let row = &mut ws.gates[g_off + w * g4..g_off + (w + 1) * g4];
                 for (a, &bv) in row.iter_mut().zip(bias) {
@@ -526,6 +548,61 @@ mod tests {
         l32.forward(&x32, 3, &mut Workspace::new(&sh, 3, false), &mut y32);
         for (a, b) in y32.iter().zip(&y_inf) {
             assert!((*a as f64 - b).abs() < 1e-5, "{a} vs {b}");
+        }
+    }
+
+    /// The inference path at the real size (H = 200: full 80-column panels of the product and
+    /// the 8-lane tail of the fused cell) for batch sizes around the 5-row tiles: every window
+    /// of a batch equals the same window alone, and the f64 training-workspace forward (faer
+    /// products, exact activations), within 1e-5.
+    #[test]
+    fn f32_inference_batches_match_single_windows_and_the_f64_reference() {
+        let shape = LstmShape {
+            input: 9,
+            hidden: 200,
+            output: 3,
+            steps: 4,
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let l64 = Lstm::<f64>::init(shape, &mut rng);
+        let l32 = l64.cast::<f32>();
+        let per = shape.steps * shape.input;
+        let n_max = 33;
+        let x: Vec<f32> = (0..n_max * per).map(|_| rng.gen_range(-2.0..2.0)).collect();
+        let x64: Vec<f64> = x.iter().map(|&v| v as f64).collect();
+        let mut y_ref = vec![0.0f64; n_max * 3];
+        l64.forward(
+            &x64,
+            n_max,
+            &mut Workspace::new(&shape, n_max, true),
+            &mut y_ref,
+        );
+        let mut ws1 = Workspace::new(&shape, 1, false);
+        let y_one: Vec<f32> = (0..n_max)
+            .flat_map(|w| {
+                let mut y = [0.0f32; 3];
+                l32.forward(&x[w * per..(w + 1) * per], 1, &mut ws1, &mut y);
+                y
+            })
+            .collect();
+        for n in [1usize, 4, 5, 6, 10, 16, 17, 33] {
+            let mut ws = Workspace::new(&shape, n_max, false);
+            let mut y = vec![f32::NAN; n * 3];
+            l32.forward(&x[..n * per], n, &mut ws, &mut y);
+            for k in 0..n * 3 {
+                assert!(
+                    (y[k] - y_one[k]).abs() <= 1e-5 * (1.0 + y_one[k].abs()),
+                    "B={n} output {k}: batch {} vs alone {}",
+                    y[k],
+                    y_one[k]
+                );
+                assert!(
+                    (y[k] as f64 - y_ref[k]).abs() <= 1e-5 * (1.0 + y_ref[k].abs()),
+                    "B={n} output {k}: f32 {} vs f64 {}",
+                    y[k],
+                    y_ref[k]
+                );
+            }
         }
     }
 
