@@ -5,7 +5,7 @@
 //!
 //! ```text
 //! cargo run --release -p pcm-maml --example maml_heldout -- dir=DIR [dynamics=twin|SURROGATE_DIR]
-//!     [iterations=300] [updates=100] [tasks=20] [random=1] [paper=1]
+//!     [iterations=300] [updates=100] [tasks=20] [random=1] [paper=1] [heldout_seed=999999]
 //!     [train='TOML of MamlConfig fields'] [adapt='TOML of AdaptConfig fields']
 //! ```
 //!
@@ -89,7 +89,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &tr.policy().params()[ls..]
     );
 
-    let held_out = TaskDistribution::default().sample(backend.workspace(), n_tasks, 999_999)?;
+    let heldout_seed: u64 = get("heldout_seed", "999999").parse()?;
+    let held_out = TaskDistribution::default().sample(backend.workspace(), n_tasks, heldout_seed)?;
     let mut sets: Vec<(&str, Vec<Task>)> = vec![("held-out", held_out)];
     if with_paper {
         sets.push(("paper", vec![PAPER_TASK_1, PAPER_TASK_2]));

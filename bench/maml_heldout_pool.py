@@ -1,0 +1,48 @@
+"""Pool the per-task lines of several `maml_heldout` logs (one per held-out seed) and print the
+SPEC §8 statistics over all tasks: how many reached max abs error <= 3 mm, the median and 90th
+percentile of "updates to 3 mm" (not reached counts as infinite), and the twin-transfer error.
+
+    python3 bench/maml_heldout_pool.py bench/results/maml-heldout/*.log
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import statistics
+import sys
+
+LINE = re.compile(
+    r"held-out (maml|random)\s+\d+ .*to3mm (?:Some\((\d+)\)|None) final ([\d.]+) twin ([\d.]+)"
+)
+
+
+def pct(values: list[float], q: float) -> float:
+    v = sorted(values)
+    return v[int(round((len(v) - 1) * q))]
+
+
+def main(paths: list[str]) -> None:
+    to3: dict[str, list[float]] = {"maml": [], "random": []}
+    twin: dict[str, list[float]] = {"maml": [], "random": []}
+    for path in paths:
+        with open(path, encoding="utf-8") as f:
+            for line in f:
+                m = LINE.match(line)
+                if m:
+                    to3[m.group(1)].append(float(m.group(2)) if m.group(2) else math.inf)
+                    twin[m.group(1)].append(float(m.group(4)))
+    for init in ("maml", "random"):
+        v = to3[init]
+        if not v:
+            continue
+        reached = sum(math.isfinite(x) for x in v)
+        print(
+            f"{init}: {len(v)} tasks, reached 3 mm {reached}; updates to 3 mm median "
+            f"{statistics.median(v)} p90 {pct(v, 0.9)}; on the twin median "
+            f"{statistics.median(twin[init]):.2f} p90 {pct(twin[init], 0.9):.2f} mm"
+        )
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
