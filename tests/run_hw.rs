@@ -337,6 +337,13 @@ fn check_babble_and_control_against_the_emulator() {
     assert_eq!(v["updates"].as_array().unwrap().len(), 2);
     let (tuned, _) = pcm_maml::checkpoint::load(&d.join("ft")).unwrap();
     assert_ne!(tuned.params(), pol.params());
+    // The same update as `pcm adapt`: after one update the exploration schedule's log-std.
+    let want = pcm_maml::AdaptConfig::default().log_std_at(1) as f32;
+    let ls = &tuned.params()[tuned.log_std_offset()..];
+    assert!(
+        ls.iter().all(|&l| (l - want).abs() < 1e-6),
+        "{ls:?} vs {want}"
+    );
 
     // Every run ended vented; nothing out of bounds was ever written.
     wait_for_vented(&emu.record);

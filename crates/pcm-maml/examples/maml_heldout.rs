@@ -90,7 +90,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
 
     let heldout_seed: u64 = get("heldout_seed", "999999").parse()?;
-    let held_out = TaskDistribution::default().sample(backend.workspace(), n_tasks, heldout_seed)?;
+    let held_out =
+        TaskDistribution::default().sample(backend.workspace(), n_tasks, heldout_seed)?;
     let mut sets: Vec<(&str, Vec<Task>)> = vec![("held-out", held_out)];
     if with_paper {
         sets.push(("paper", vec![PAPER_TASK_1, PAPER_TASK_2]));

@@ -18,7 +18,7 @@
 use crate::meta::{inner_eval, sgd_params};
 use crate::policy::GaussianMlp;
 use crate::returns::AdvantageNorm;
-use crate::rollout::{derive_seed, rollout, ActionMode};
+use crate::rollout::{derive_seed, rollout, ActionMode, Rollout};
 use crate::MamlError;
 use pcm_dynamics::{BatchDynamics, Position};
 use pcm_env::VecEnv;
@@ -222,6 +222,76 @@ pub fn evaluate<E: BatchDynamics, T: Float>(
     ))
 }
 
+/// One adaptation update after another on batches of trajectories, whoever collects them: the
+/// optimiser state and the exploration schedule of [`AdaptConfig`]. [`adapt`] drives it over a
+/// [`VecEnv`]; `pcm run-hw finetune` over episodes run one after another on the real arm.
+#[derive(Debug, Clone)]
+pub struct Adapter<T: Float> {
+    cfg: AdaptConfig,
+    adam: Adam<T>,
+    update: usize,
+}
+
+impl<T: Float> Adapter<T> {
+    /// Start adapting `pol`: check the settings and set the log-std of update 0 when the
+    /// exploration schedule is on.
+    pub fn new(cfg: &AdaptConfig, pol: &mut GaussianMlp<T>) -> Result<Self, MamlError> {
+        cfg.validate()?;
+        let adam = Adam::<T>::new(
+            AdamConfig {
+                lr: cfg.lr,
+                ..AdamConfig::default()
+            },
+            pol.n_params(),
+        );
+        let a = Self {
+            cfg: cfg.clone(),
+            adam,
+            update: 0,
+        };
+        a.schedule(pol);
+        Ok(a)
+    }
+
+    /// Number of updates taken so far.
+    pub fn updates(&self) -> usize {
+        self.update
+    }
+
+    fn schedule(&self, pol: &mut GaussianMlp<T>) {
+        if self.cfg.log_std_schedule {
+            let o = pol.log_std_offset();
+            let l = T::from_f64(self.cfg.log_std_at(self.update));
+            pol.params_mut()[o..].fill(l);
+        }
+    }
+
+    /// One update on trajectories sampled with `pol`: returns, baseline, advantages
+    /// ([`AdaptConfig::advantage_norm`]), ∇L_in, then the SGD step θ − α∇L_in for the first
+    /// `sgd_first` updates (or always with [`Optimizer::Sgd`]) and Adam otherwise; then the
+    /// scheduled log-std of the next update. A non-finite loss or gradient never reaches the
+    /// policy: the step is skipped (returns `false`) and the schedule still advances.
+    pub fn update(&mut self, pol: &mut GaussianMlp<T>, batch: &Rollout) -> Result<bool, MamlError> {
+        let c = &self.cfg;
+        let samples = batch.to_samples::<T>(c.gamma, c.gae_lambda, c.advantage_norm)?;
+        let inner = inner_eval(pol, &samples)?;
+        let finite = inner.loss.is_finite() && pcm_num::all_finite(&inner.grad);
+        if finite {
+            if self.update < c.sgd_first || c.optimizer == Optimizer::Sgd {
+                let p = sgd_params(pol.params(), &inner.grad, c.alpha);
+                pol.params_mut().copy_from_slice(&p);
+            } else {
+                self.adam
+                    .step(pol.params_mut(), &inner.grad)
+                    .map_err(|e| MamlError::Config(e.to_string()))?;
+            }
+        }
+        self.update += 1;
+        self.schedule(pol);
+        Ok(finite)
+    }
+}
+
 /// Adapt `pol` in place to the task of `env` (whose B arms all carry the target; B =
 /// `cfg.trajectories`), evaluating on arm 0 of `eval_env` after every update. `on_update` sees
 /// every record as it is made (progress output).
@@ -240,21 +310,8 @@ pub fn adapt<B: BatchDynamics, E: BatchDynamics, T: Float>(
             cfg.trajectories
         )));
     }
-    let set_log_std = |pol: &mut GaussianMlp<T>, u: usize| {
-        if cfg.log_std_schedule {
-            let o = pol.log_std_offset();
-            pol.params_mut()[o..].fill(T::from_f64(cfg.log_std_at(u)));
-        }
-    };
-    set_log_std(pol, 0);
+    let mut adapter = Adapter::new(cfg, pol)?;
     let start = Instant::now();
-    let mut adam = Adam::<T>::new(
-        AdamConfig {
-            lr: cfg.lr,
-            ..AdamConfig::default()
-        },
-        pol.n_params(),
-    );
     let eval_seed = derive_seed(cfg.seed, &[u64::MAX]);
     let mut records = Vec::with_capacity(cfg.updates + 1);
     let mut final_positions = Vec::new();
@@ -281,20 +338,7 @@ pub fn adapt<B: BatchDynamics, E: BatchDynamics, T: Float>(
         if u == cfg.updates {
             break;
         }
-        let samples = batch.to_samples::<T>(cfg.gamma, cfg.gae_lambda, cfg.advantage_norm)?;
-        let inner = inner_eval(pol, &samples)?;
-        if !(inner.loss.is_finite() && pcm_num::all_finite(&inner.grad)) {
-            // A non-finite gradient never reaches the policy: skip this update.
-            continue;
-        }
-        if u < cfg.sgd_first || cfg.optimizer == Optimizer::Sgd {
-            let p = sgd_params(pol.params(), &inner.grad, cfg.alpha);
-            pol.params_mut().copy_from_slice(&p);
-        } else {
-            adam.step(pol.params_mut(), &inner.grad)
-                .map_err(|e| MamlError::Config(e.to_string()))?;
-        }
-        set_log_std(pol, u + 1);
+        adapter.update(pol, &batch)?;
     }
     let last = records
         .last()

@@ -29,7 +29,7 @@ pub mod returns;
 pub mod rollout;
 pub mod trainer;
 
-pub use adapt::{adapt, AdaptConfig, AdaptSummary, Optimizer, UpdateRecord};
+pub use adapt::{adapt, AdaptConfig, AdaptSummary, Adapter, Optimizer, UpdateRecord};
 pub use error::MamlError;
 pub use meta::{trpo_step, MetaProblem, Samples, StepReport, TrpoConfig};
 pub use policy::{mean_kl, Arch, Backward, Forward, GaussianMlp, RForward};

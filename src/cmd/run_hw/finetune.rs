@@ -1,8 +1,8 @@
 //! `pcm run-hw finetune`: REINFORCE adaptation of a policy on hardware episodes (the paper's
 //! sim-to-real step, section 5). One physical arm runs the trajectories one after another; each
-//! update pools them into one batch (returns, linear baseline, normalised GAE advantages, as
-//! `pcm adapt` does) and takes a gradient step θ ← θ − α ∇L_in(θ) with the meta-training inner
-//! step size α.
+//! update pools them into one batch and takes the same update as `pcm adapt`
+//! ([`pcm_maml::Adapter`]: returns, linear baseline, advantages, Adam, the exploration schedule),
+//! with the settings of `--adapt FILE.toml` (`AdaptConfig`) or its defaults.
 
 use super::control::{env_config, parse_target};
 use super::session::{configure_and_arm, open};
@@ -12,8 +12,8 @@ use pcm_dynamics::Batch;
 use pcm_env::{Task, VecEnv};
 use pcm_hw::watched::Watched;
 use pcm_log::{EpisodeMsg, TargetMsg};
-use pcm_maml::meta::{inner_eval, sgd_params};
 use pcm_maml::rollout::{derive_seed, rollout, ActionMode, Rollout};
+use pcm_maml::{AdaptConfig, Adapter};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -31,13 +31,18 @@ pub struct Args {
     /// Directory for the fine-tuned policy.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
-    /// Number of updates.
-    #[arg(long, default_value_t = 10)]
-    updates: usize,
-    /// Trajectories per update (run one after another on the arm).
-    #[arg(long, default_value_t = 20)]
-    trajectories: usize,
-    /// Gradient step α [default: the meta-training inner step of `pcm adapt`].
+    /// Adaptation settings (TOML, the fields of `AdaptConfig`, as `pcm adapt --config`)
+    /// [default: `AdaptConfig`'s defaults with 10 updates].
+    #[arg(long, value_name = "FILE.toml")]
+    adapt: Option<PathBuf>,
+    /// Number of updates (overrides `--adapt`).
+    #[arg(long)]
+    updates: Option<usize>,
+    /// Trajectories per update, run one after another on the arm (overrides `--adapt`).
+    #[arg(long)]
+    trajectories: Option<usize>,
+    /// SGD step α of the first `sgd_first` updates or of `optimizer = "sgd"` (overrides
+    /// `--adapt`).
     #[arg(long)]
     alpha: Option<f64>,
     /// Seed of the exploration noise.
@@ -74,15 +79,28 @@ fn pool(parts: &[Rollout]) -> Option<Rollout> {
 
 /// Run `pcm run-hw finetune`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let defaults = pcm_maml::AdaptConfig::default();
-    let alpha = args.alpha.unwrap_or(defaults.alpha);
-    if !(alpha.is_finite() && alpha > 0.0) {
-        bail!("--alpha must be a finite step > 0, got {alpha}");
+    let mut cfg: AdaptConfig = match &args.adapt {
+        Some(p) => crate::config::load_toml(p)?,
+        None => AdaptConfig {
+            updates: 10,
+            ..AdaptConfig::default()
+        },
+    };
+    if let Some(u) = args.updates {
+        cfg.updates = u;
     }
-    if args.trajectories < 2 {
+    if let Some(n) = args.trajectories {
+        cfg.trajectories = n;
+    }
+    if let Some(a) = args.alpha {
+        cfg.alpha = a;
+    }
+    cfg.seed = args.seed;
+    cfg.validate()?;
+    if cfg.trajectories < 2 {
         bail!(
             "--trajectories must be at least 2 (the baseline needs them), got {}",
-            args.trajectories
+            cfg.trajectories
         );
     }
     let (mut pol, meta) = pcm_maml::checkpoint::load(&args.policy)
@@ -106,11 +124,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 d.logger().map(|l| f(l, t)).transpose()
             })
         };
+    let mut adapter = Adapter::new(&cfg, &mut pol)?;
     let mut history = Vec::new();
     let mut failure = None;
-    for u in 0..=args.updates {
-        let mut parts = Vec::with_capacity(args.trajectories);
-        for k in 0..args.trajectories {
+    for u in 0..=cfg.updates {
+        let mut parts = Vec::with_capacity(cfg.trajectories);
+        for k in 0..cfg.trajectories {
             let noise = derive_seed(args.seed, &[u as u64, k as u64]);
             match rollout(&mut env, &pol, noise, ActionMode::Sample(noise)) {
                 Ok(r) => parts.push(r),
@@ -155,18 +174,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             println!("update {u:>3}: sampled return {sampled:.4}, final error {err:.2?} mm ({dist:.2} mm)");
         }
         history.push(serde_json::json!({"update": u, "sampled_return": sampled, "final_error_mm": err, "final_distance_mm": dist}));
-        if u == args.updates {
+        if u == cfg.updates {
             break;
         }
-        let samples = batch.to_samples::<f32>(
-            defaults.gamma,
-            defaults.gae_lambda,
-            defaults.advantage_norm,
-        )?;
-        let inner = inner_eval(&pol, &samples)?;
-        if inner.loss.is_finite() && inner.grad.iter().all(|g| g.is_finite()) {
-            let p = sgd_params(pol.params(), &inner.grad, alpha);
-            pol.params_mut().copy_from_slice(&p);
+        if !adapter.update(&mut pol, &batch)? {
+            eprintln!("update {u}: non-finite loss or gradient, step skipped");
         }
     }
     let log = env.dynamics().arms[0].with(|d| {
@@ -188,9 +200,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "finetuned_on": "hardware",
             "from": args.policy,
             "target_mm": args.target,
-            "updates": args.updates,
-            "trajectories": args.trajectories,
-            "alpha": alpha,
+            "adapt": cfg,
             "env": env_cfg,
         }),
     );
