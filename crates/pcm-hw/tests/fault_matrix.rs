@@ -153,9 +153,14 @@ fn assert_vented(r: &Rig, via_module_watchdog: bool) {
         .safe_kpa
         .map(|p| r.cfg.setpoints.scaling.encode(p));
     if via_module_watchdog {
-        std::thread::sleep(
-            Duration::from_millis(u64::from(r.cfg.module_watchdog.timeout_ms)) + period() * 3,
-        );
+        // The module's own watchdog (the emulator's timer thread) vents after its timeout. On
+        // a loaded machine that thread can be descheduled, so poll for it with a generous
+        // deadline instead of sleeping a fixed time: what is asserted is that it vents.
+        let timeout = Duration::from_millis(u64::from(r.cfg.module_watchdog.timeout_ms));
+        let deadline = std::time::Instant::now() + timeout + Duration::from_secs(3);
+        while r.emu.setpoint_registers(&r.cfg) != safe && std::time::Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(10));
+        }
     }
     assert_eq!(r.emu.setpoint_registers(&r.cfg), safe, "valves not vented");
 }
