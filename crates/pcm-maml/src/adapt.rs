@@ -4,7 +4,9 @@
 //! Each update samples `trajectories` episodes with the current policy, fits the linear baseline,
 //! forms normalised advantages and takes one step on L_in = −(1/N) Σ Â log π: the first
 //! `sgd_first` updates (default none) are the meta-training inner step θ ← θ − α ∇L_in, the rest
-//! use the configured optimiser (Adam, as in the paper, or SGD).
+//! use the configured optimiser (Adam, as in the paper, or SGD). After every update the
+//! mean-action policy is evaluated on one episode: its final error x_H − x* is the SPEC §8
+//! metric.
 //!
 //! Defaults beyond the paper (which gives only "Adam, 20 trajectories"), chosen by the held-out
 //! experiment of bench/results/maml.md: advantages normalised per time step, and an exploration
@@ -12,8 +14,6 @@
 //! per-task normalisation and the policy's own log-std the final error stalls near 10 mm: the
 //! transient's large errors dominate the normalised gradient and σ ≈ 0.2–0.5 (20–50 kPa per
 //! step) hides the last millimetres in sampling noise.
-//! After every update the mean-action policy is evaluated on one episode: its final error
-//! x_H − x* is the SPEC §8 metric.
 
 use crate::meta::{inner_eval, sgd_params};
 use crate::policy::GaussianMlp;
@@ -56,7 +56,8 @@ pub struct AdaptConfig {
     pub gamma: f64,
     /// GAE λ.
     pub gae_lambda: f64,
-    /// Normalisation of the advantages (SPEC §7: per task).
+    /// Normalisation of the advantages: per time step by default (`per_step`); SPEC §7's
+    /// meta-training normalisation is per task (`task`).
     pub advantage_norm: AdvantageNorm,
     /// Exploration schedule (not in the paper): when on, the policy's log-std ℓ (every
     /// dimension) follows ℓ_u = ℓ_start + (ℓ_final − ℓ_start)·min(1, u / U) over the updates u,
