@@ -80,6 +80,34 @@ impl Rollout {
         [p[0] - t[0], p[1] - t[1], p[2] - t[2]]
     }
 
+    /// The trajectories of several rollouts (same horizon and sizes) as one batch, in order:
+    /// e.g. single-arm episodes run one after another on a real arm. `None` for no parts.
+    pub fn concat(parts: &[Rollout]) -> Option<Rollout> {
+        let first = parts.first()?;
+        let mut all = Rollout {
+            n_traj: 0,
+            horizon: first.horizon,
+            obs_dim: first.obs_dim,
+            act_dim: first.act_dim,
+            obs: Vec::new(),
+            actions: Vec::new(),
+            rewards: Vec::new(),
+            positions: Vec::new(),
+            commands: Vec::new(),
+            targets: Vec::new(),
+        };
+        for p in parts {
+            all.n_traj += p.n_traj;
+            all.obs.extend(&p.obs);
+            all.actions.extend(&p.actions);
+            all.rewards.extend(&p.rewards);
+            all.positions.extend(&p.positions);
+            all.commands.extend(&p.commands);
+            all.targets.extend(&p.targets);
+        }
+        Some(all)
+    }
+
     /// Training samples: discounted returns (γ), the linear baseline fitted on them, GAE(λ)
     /// advantages normalised to zero mean and unit variance.
     pub fn to_samples<T: Float>(
@@ -182,4 +210,41 @@ pub fn rollout<B: BatchDynamics, T: Float>(
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pcm_dynamics::twin::Twin;
+    use pcm_dynamics::Batch;
+
+    #[test]
+    fn concat_keeps_every_trajectory_in_order() {
+        let pol = GaussianMlp::<f64>::init(
+            crate::Arch {
+                obs_dim: 6,
+                hidden: vec![4],
+                act_dim: 6,
+            },
+            -1.0,
+            3,
+        )
+        .unwrap();
+        let task = [pcm_env::PAPER_TASK_1];
+        let mut env =
+            VecEnv::new(Batch::new(Twin::default(), 1), Default::default(), &task).unwrap();
+        let parts: Vec<Rollout> = (0..3)
+            .map(|k| rollout(&mut env, &pol, k, ActionMode::Sample(k)).unwrap())
+            .collect();
+        let all = Rollout::concat(&parts).unwrap();
+        assert_eq!(all.n_traj, 3);
+        assert_eq!(all.rewards.len(), 3 * all.horizon);
+        for (k, p) in parts.iter().enumerate() {
+            let h = all.horizon;
+            assert_eq!(&all.rewards[k * h..(k + 1) * h], &p.rewards[..]);
+            assert_eq!(&all.obs[k * h * 6..(k + 1) * h * 6], &p.obs[..]);
+            assert_eq!(all.final_error(k), p.final_error(0));
+        }
+        assert!(Rollout::concat(&[]).is_none());
+    }
 }

@@ -50,33 +50,6 @@ pub struct Args {
     seed: u64,
 }
 
-/// Pool single-trajectory rollouts into one batch.
-fn pool(parts: &[Rollout]) -> Option<Rollout> {
-    let first = parts.first()?;
-    let mut all = Rollout {
-        n_traj: 0,
-        horizon: first.horizon,
-        obs_dim: first.obs_dim,
-        act_dim: first.act_dim,
-        obs: Vec::new(),
-        actions: Vec::new(),
-        rewards: Vec::new(),
-        positions: Vec::new(),
-        commands: Vec::new(),
-        targets: Vec::new(),
-    };
-    for p in parts {
-        all.n_traj += p.n_traj;
-        all.obs.extend(&p.obs);
-        all.actions.extend(&p.actions);
-        all.rewards.extend(&p.rewards);
-        all.positions.extend(&p.positions);
-        all.commands.extend(&p.commands);
-        all.targets.extend(&p.targets);
-    }
-    Some(all)
-}
-
 /// Run `pcm run-hw finetune`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let mut cfg: AdaptConfig = match &args.adapt {
@@ -149,7 +122,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 break;
             }
         };
-        let Some(batch) = pool(&parts) else { break };
+        let Some(batch) = Rollout::concat(&parts) else {
+            break;
+        };
         let err = eval.final_error(0);
         let dist = err.iter().map(|e| e * e).sum::<f64>().sqrt();
         let sampled = batch.mean_return();
