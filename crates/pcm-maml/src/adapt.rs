@@ -17,7 +17,7 @@
 
 use crate::meta::{inner_eval, sgd_params};
 use crate::policy::GaussianMlp;
-use crate::returns::AdvantageNorm;
+use crate::returns::{check_discount, AdvantageNorm};
 use crate::rollout::{derive_seed, rollout, ActionMode, Rollout};
 use crate::MamlError;
 use pcm_dynamics::{BatchDynamics, Position};
@@ -125,16 +125,7 @@ impl AdaptConfig {
                 return bad(f, v.to_string(), "a log-std in [-20, 5]");
             }
         }
-        if !(0.0..=1.0).contains(&self.gamma) {
-            return bad("gamma", self.gamma.to_string(), "a value in [0, 1]");
-        }
-        if !(0.0..=1.0).contains(&self.gae_lambda) {
-            return bad(
-                "gae_lambda",
-                self.gae_lambda.to_string(),
-                "a value in [0, 1]",
-            );
-        }
+        check_discount(self.gamma, self.gae_lambda)?;
         Ok(())
     }
 }
@@ -254,11 +245,6 @@ impl<T: Float> Adapter<T> {
         Ok(a)
     }
 
-    /// Number of updates taken so far.
-    pub fn updates(&self) -> usize {
-        self.update
-    }
-
     fn schedule(&self, pol: &mut GaussianMlp<T>) {
         if self.cfg.log_std_schedule {
             let o = pol.log_std_offset();
@@ -303,7 +289,6 @@ pub fn adapt<B: BatchDynamics, E: BatchDynamics, T: Float>(
     cfg: &AdaptConfig,
     mut on_update: impl FnMut(&UpdateRecord),
 ) -> Result<AdaptSummary, MamlError> {
-    cfg.validate()?;
     if env.len() != cfg.trajectories {
         return Err(MamlError::Config(format!(
             "adaptation environment has {} arms but trajectories = {}",
@@ -311,6 +296,7 @@ pub fn adapt<B: BatchDynamics, E: BatchDynamics, T: Float>(
             cfg.trajectories
         )));
     }
+    // Checks the settings before it touches the policy.
     let mut adapter = Adapter::new(cfg, pol)?;
     let start = Instant::now();
     let eval_seed = derive_seed(cfg.seed, &[u64::MAX]);

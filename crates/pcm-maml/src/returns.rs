@@ -43,6 +43,18 @@ pub fn gae(rewards: &[f64], values: &[f64], horizon: usize, gamma: f64, lambda: 
     out
 }
 
+/// Check the discount γ and the GAE λ, both in [0, 1]; the error names the field and the value.
+pub(crate) fn check_discount(gamma: f64, lambda: f64) -> Result<(), crate::MamlError> {
+    for (f, v) in [("gamma", gamma), ("gae_lambda", lambda)] {
+        if !(0.0..=1.0).contains(&v) {
+            return Err(crate::MamlError::Config(format!(
+                "{f} = {v}: expected a value in [0, 1]"
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// How advantages are normalised before the policy gradient (SPEC §7: per task).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]

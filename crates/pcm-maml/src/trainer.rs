@@ -9,7 +9,7 @@
 use crate::checkpoint::{self, PolicyMeta};
 use crate::meta::{inner_eval, sgd_params, trpo_step, Samples, StepReport, TrpoConfig};
 use crate::policy::{Arch, GaussianMlp};
-use crate::returns::AdvantageNorm;
+use crate::returns::{check_discount, AdvantageNorm};
 use crate::rollout::{derive_seed, rollout, ActionMode, Rollout};
 use crate::MamlError;
 use pcm_dynamics::twin::TwinConfig;
@@ -129,16 +129,7 @@ impl MamlConfig {
         if self.trajectories < 2 {
             return bad("trajectories", self.trajectories.to_string(), "≥ 2");
         }
-        if !(0.0..=1.0).contains(&self.gamma) {
-            return bad("gamma", self.gamma.to_string(), "a value in [0, 1]");
-        }
-        if !(0.0..=1.0).contains(&self.gae_lambda) {
-            return bad(
-                "gae_lambda",
-                self.gae_lambda.to_string(),
-                "a value in [0, 1]",
-            );
-        }
+        check_discount(self.gamma, self.gae_lambda)?;
         if !self.init_log_std.is_finite() {
             return bad(
                 "init_log_std",
