@@ -78,9 +78,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(r) = kv.get("reward") {
         cfg.env.reward = serde_json::from_value(serde_json::Value::String(r.clone()))?;
     }
-    let mut acfg: AdaptConfig = toml::from_str(&get("adapt", ""))?;
+    let adapt_toml: toml::Table = toml::from_str(&get("adapt", ""))?;
+    let mut acfg: AdaptConfig = adapt_toml.clone().try_into()?;
     acfg.updates = updates;
-    if !kv.get("adapt").is_some_and(|a| a.contains("alpha")) {
+    if !adapt_toml.contains_key("alpha") {
         acfg.alpha = cfg.alpha;
     }
     let ls = tr.policy().log_std_offset();
@@ -101,7 +102,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     } else {
         &["maml"]
     };
-    for (set, tasks) in &sets {
+    for (set, tasks) in sets.iter().filter(|(_, t)| !t.is_empty()) {
         for &init in inits {
             let mut out = Vec::new();
             for (i, task) in tasks.iter().enumerate() {
