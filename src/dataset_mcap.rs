@@ -285,6 +285,8 @@ pub fn from_log(file: &LogFile) -> anyhow::Result<McapDataset> {
             continue;
         };
         let t = t_ns as f64 / 1e9;
+        // Log times increase (checked above), but two of them close together on a device
+        // clock far from 0 can round to the same f64 second.
         if let Some(&prev) = ds.t.last() {
             if t <= prev {
                 bail!(

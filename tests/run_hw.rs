@@ -249,59 +249,40 @@ fn check_babble_and_control_against_the_emulator() {
 
     // The hardware babble log is a training set as it is.
     std::fs::write(d.join("td.toml"), "[train]\nhidden = 8\nbatch_size = 16\n").unwrap();
-    let out = Command::cargo_bin("pcm")
-        .unwrap()
-        .current_dir(d)
-        .args([
-            "train-dynamics",
-            "--data",
-            "b.csv",
-            "--out",
-            "model",
-            "--epochs",
-            "1",
-        ])
-        .args(["--threads", "1", "--config", "td.toml", "--json"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let train = |data: &str, model: &str| -> serde_json::Value {
+        let out = Command::cargo_bin("pcm")
+            .unwrap()
+            .current_dir(d)
+            .args(["train-dynamics", "--data", data, "--out", model])
+            .args([
+                "--epochs",
+                "1",
+                "--threads",
+                "1",
+                "--config",
+                "td.toml",
+                "--json",
+            ])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(d.join(model).join("surrogate.safetensors").exists());
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let v = train("b.csv", "model");
     assert!(v["train"]["windows"].as_u64().unwrap() > 50);
-    assert!(d.join("model/surrogate.safetensors").exists());
 
     // So is its MCAP log (what a lab keeps): at least the CSV's rows, from the logged commands
     // after the safety filter and the tracker's positions.
-    let out = Command::cargo_bin("pcm")
-        .unwrap()
-        .current_dir(d)
-        .args(["train-dynamics", "--data", "b.mcap", "--out", "model-mcap"])
-        .args([
-            "--epochs",
-            "1",
-            "--threads",
-            "1",
-            "--config",
-            "td.toml",
-            "--json",
-        ])
-        .args(["--log", "td-mcap.mcap"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let w: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let w = train("b.mcap", "model-mcap");
     assert!(
         w["train"]["windows"].as_u64().unwrap() >= v["train"]["windows"].as_u64().unwrap(),
         "{w} vs {v}"
     );
-    assert!(d.join("model-mcap/surrogate.safetensors").exists());
 
     // A small random policy, saved as pcm-maml writes policies.
     let arch = pcm_maml::Arch {

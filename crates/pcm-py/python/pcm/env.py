@@ -33,6 +33,16 @@ def _dynamics_arg(dynamics: str | os.PathLike[str]) -> str:
     return dynamics
 
 
+def _spaces(core: Any) -> tuple[spaces.Box, spaces.Box]:
+    """Observation and action space of one arm: the core's observation bounds, and Δu in [-1, 1]⁶."""
+    obs = spaces.Box(
+        low=np.asarray(core.obs_low, dtype=np.float32),
+        high=np.asarray(core.obs_high, dtype=np.float32),
+        dtype=np.float32,
+    )
+    return obs, spaces.Box(low=-1.0, high=1.0, shape=(6,), dtype=np.float32)
+
+
 def _seed_arg(seed: Any, what: str = "seed") -> int | None:
     if seed is None:
         return None
@@ -101,12 +111,7 @@ class ReachEnv(gym.Env[np.ndarray, np.ndarray]):
             bool(resample_task),
             reward=reward,
         )
-        self.observation_space = spaces.Box(
-            low=np.asarray(self._core.obs_low, dtype=np.float32),
-            high=np.asarray(self._core.obs_high, dtype=np.float32),
-            dtype=np.float32,
-        )
-        self.action_space = spaces.Box(low=-1.0, high=1.0, shape=(6,), dtype=np.float32)
+        self.observation_space, self.action_space = _spaces(self._core)
         self._seeded = False
         # A spec that recreates this environment, also when it was built without gymnasium.make
         # (gymnasium.make replaces it with its own).
@@ -240,12 +245,7 @@ class VecReachEnv(VectorEnv):
         self.autoreset_mode = mode
         self.render_mode = None
         self.num_envs = int(num_envs)
-        self.single_observation_space = spaces.Box(
-            low=np.asarray(self._core.obs_low, dtype=np.float32),
-            high=np.asarray(self._core.obs_high, dtype=np.float32),
-            dtype=np.float32,
-        )
-        self.single_action_space = spaces.Box(low=-1.0, high=1.0, shape=(6,), dtype=np.float32)
+        self.single_observation_space, self.single_action_space = _spaces(self._core)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._seeded = False
