@@ -37,6 +37,10 @@ slew_kpa_per_cycle = {SLEW_KPA}
 
 [watchdog]
 tracker_stale_ms = 200
+# These tests run the CLI (debug builds, several emulators at once on 2 cores); the command
+# deadline's timing is the fault matrix's job (crates/pcm-hw/tests), so leave room here for a
+# descheduled process between arming and its first command.
+command_deadline_periods = 10
 readback_tolerance_kpa = 400.0
 
 [module_watchdog]
