@@ -2,9 +2,10 @@
 //! meta-reinforcement learning. One module per subcommand under `cmd/`; all logic lives in the
 //! library crates under `crates/`.
 
+#![forbid(unsafe_code)]
+
 mod cmd;
 mod config;
-mod dataset_mcap;
 mod paths;
 mod progress;
 

@@ -232,7 +232,7 @@ fn check_babble_and_control_against_the_emulator() {
     )
     .assert()
     .success();
-    let ds = pcm_dynamics::dataset::Dataset::read_csv(&d.join("b.csv")).unwrap();
+    let ds = pcm_data::Dataset::read_csv(&d.join("b.csv")).unwrap();
     assert_eq!(ds.len(), 120);
     assert!(ds.u.iter().flatten().all(|p| (0.0..=MAX_KPA).contains(p)));
     assert!(ds.x.iter().flatten().all(|v| v.is_finite()));

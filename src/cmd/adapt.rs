@@ -4,11 +4,11 @@
 //! per-update metrics and the final evaluation episode, and optionally the adapted policy.
 
 use anyhow::{bail, Context};
-use pcm_dynamics::twin::TwinConfig;
 use pcm_env::DynamicsSource;
 use pcm_env::{EnvConfig, Task, VecEnv};
 use pcm_maml::checkpoint::{self, PolicyMeta};
 use pcm_maml::{AdaptConfig, AdaptSummary, GaussianMlp, MamlConfig, Optimizer, UpdateRecord};
+use pcm_twin::TwinConfig;
 use std::path::{Path, PathBuf};
 
 /// Arguments of `pcm adapt`.
@@ -188,7 +188,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     cfg.validate()?;
     let backend = DynamicsSource::open(&args.dynamics, TwinConfig::default())?;
-    if !pcm_dynamics::ik::is_reachable(backend.workspace(), &target, 0.5) {
+    if !pcm_twin::ik::is_reachable(backend.workspace(), &target, 0.5) {
         eprintln!(
             "warning: target {target:?} mm is not statically reachable by the twin (IK residual > 0.5 mm)"
         );

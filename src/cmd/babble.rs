@@ -2,9 +2,9 @@
 
 use crate::config;
 use anyhow::{bail, Context};
-use pcm_dynamics::babble::{self, BabbleConfig, Coverage};
-use pcm_dynamics::twin::{Twin, TwinConfig};
 use pcm_log::{secs_to_ns, CommandMsg, Logger, LoggerOptions, PositionMsg, PositionSource};
+use pcm_twin::babble::{self, BabbleConfig, Coverage};
+use pcm_twin::{Twin, TwinConfig};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 

@@ -15,13 +15,13 @@
 mod plot;
 
 use anyhow::Context;
-use pcm_dynamics::babble::{babble, BabbleConfig};
-use pcm_dynamics::surrogate::{self as sur, TrainConfig};
-use pcm_dynamics::twin::Twin;
-use pcm_dynamics::twin::TwinConfig;
 use pcm_env::DynamicsSource;
 use pcm_env::{Task, VecEnv, PAPER_TASK_1, PAPER_TASK_2};
 use pcm_maml::{AdaptConfig, AdaptSummary, GaussianMlp, MamlConfig, Trainer};
+use pcm_surrogate::{self as sur, TrainConfig};
+use pcm_twin::babble::{babble, BabbleConfig};
+use pcm_twin::Twin;
+use pcm_twin::TwinConfig;
 use plot::{line_chart, Series};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -158,7 +158,7 @@ fn markdown(s: &Summary) -> String {
 }
 
 fn write_text(path: &Path, text: &str) -> anyhow::Result<()> {
-    pcm_dynamics::fsio::write_atomic(path, |w| w.write_all(text.as_bytes()))
+    pcm_core::fsio::write_atomic(path, |w| w.write_all(text.as_bytes()))
         .with_context(|| format!("cannot write {}", path.display()))
 }
 

@@ -60,7 +60,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         check_topic(&summary, topic)?;
         match &args.output {
             Some(out) => {
-                pcm_dynamics::fsio::write_atomic(out, |w| write_csv(&file, &summary, topic, w))?;
+                pcm_core::fsio::write_atomic(out, |w| write_csv(&file, &summary, topic, w))?;
                 eprintln!("wrote {}", out.display());
             }
             None => ignore_broken_pipe(write_csv(
@@ -377,7 +377,7 @@ fn plot(file: &LogFile, summary: &LogSummary, spec: &str, out: &Path) -> anyhow:
                 let root = plotters::prelude::SVGBackend::with_string(&mut text, SIZE);
                 draw(root, &series, &title, false).map_err(anyhow::Error::msg)?;
             }
-            pcm_dynamics::fsio::write_atomic(out, |w| w.write_all(text.as_bytes()))?;
+            pcm_core::fsio::write_atomic(out, |w| w.write_all(text.as_bytes()))?;
         }
         "png" => {
             let dir = match out.parent() {

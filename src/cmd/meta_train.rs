@@ -5,10 +5,10 @@
 //! segment, `train-NNNNN.mcap` (NNNNN = first iteration of the segment), with `/train/metrics`.
 
 use anyhow::{bail, Context};
-use pcm_dynamics::twin::TwinConfig;
 use pcm_env::DynamicsSource;
 use pcm_maml::checkpoint::WEIGHTS_FILE;
 use pcm_maml::{run_training, IterationMetrics, MamlConfig, MamlError, Trainer};
+use pcm_twin::TwinConfig;
 use std::path::{Path, PathBuf};
 
 /// Arguments of `pcm meta-train`.
@@ -61,7 +61,7 @@ pub fn describe(m: &IterationMetrics) -> String {
 }
 
 /// Train `trainer` to the end, logging into `out`, with a progress bar unless `quiet`.
-pub fn train_with_progress<B: pcm_dynamics::BatchDynamics>(
+pub fn train_with_progress<B: pcm_core::BatchDynamics>(
     trainer: &mut Trainer<B>,
     out: &Path,
     quiet: bool,

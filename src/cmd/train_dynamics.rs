@@ -1,7 +1,7 @@
 //! `pcm train-dynamics`: train the LSTM surrogate on a babbling dataset, or evaluate one
 //! (SPEC §5).
 //!
-//! The data is a CSV dataset or a babbling run's MCAP log ([`crate::dataset_mcap`] has the
+//! The data is a CSV dataset or a babbling run's MCAP log ([`pcm_data::mcap`] has the
 //! rule that turns its `/pcm/command` and `/pcm/position` messages into rows).
 //!
 //! Training writes `DIR/surrogate.safetensors` (PyTorch names) and `DIR/surrogate.json`
@@ -11,13 +11,13 @@
 
 use crate::config;
 use anyhow::{bail, Context};
-use pcm_dynamics::dataset::Dataset;
-use pcm_dynamics::surrogate::{
-    self, data::WindowSet, evaluate, policy_like_rollouts, EvalOptions, Metrics, Preset,
-    RolloutMetrics, SurrogateModel, TrainConfig, Variant,
-};
-use pcm_dynamics::twin::{Twin, TwinConfig};
+use pcm_data::Dataset;
 use pcm_log::{Logger, LoggerOptions};
+use pcm_surrogate::{
+    data::WindowSet, evaluate, policy_like_rollouts, EvalOptions, Metrics, Preset, RolloutMetrics,
+    SurrogateModel, TrainConfig, Variant,
+};
+use pcm_twin::{Twin, TwinConfig};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
@@ -169,7 +169,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
     let bar = crate::progress::bar(cfg.epochs as u64, "training");
     let mut log_err = None;
-    let result = surrogate::train(&ds, &cfg, |r| {
+    let result = pcm_surrogate::train(&ds, &cfg, |r| {
         bar.set_position(r.epoch as u64);
         bar.set_prefix(format!(
             "train {:.4} | val {:.4} ({:.2} mm) | lr {:.1e}",
@@ -205,7 +205,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let model = outcome.model;
     let policy_like = twin_rollouts(&model)?;
-    surrogate::io::save(&model, &out)?;
+    pcm_surrogate::io::save(&model, &out)?;
     let mut finals: Vec<(&str, f64)> = vec![
         ("train_rmse_norm", outcome.train_metrics.rmse_norm),
         ("train_rmse_mm", outcome.train_metrics.rmse_mm),
@@ -257,7 +257,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 /// Per-epoch metrics to `/train/metrics`.
-fn log_epoch(log: &mut Logger, r: &surrogate::EpochReport) -> Result<(), pcm_log::LogError> {
+fn log_epoch(log: &mut Logger, r: &pcm_surrogate::EpochReport) -> Result<(), pcm_log::LogError> {
     log.metrics(
         pcm_log::secs_to_ns(r.elapsed_s),
         "train-dynamics",
@@ -293,13 +293,13 @@ fn resolve_config(
 }
 
 /// The dataset in `path`: an MCAP log (by extension `.mcap` or by its magic bytes) through
-/// [`crate::dataset_mcap`], printing its warnings on stderr; anything else as CSV.
+/// [`pcm_data::mcap`], printing its warnings on stderr; anything else as CSV.
 fn read_data(path: &Path) -> anyhow::Result<Dataset> {
     let mcap_ext = path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("mcap"));
-    if mcap_ext || crate::dataset_mcap::is_mcap(path) {
-        let read = crate::dataset_mcap::read(path)?;
+    if mcap_ext || pcm_data::mcap::is_mcap(path) {
+        let read = pcm_data::mcap::read(path)?;
         eprintln!("{}", read.summary());
         for line in read.notices() {
             eprintln!("{line}");
@@ -328,7 +328,7 @@ fn twin_rollouts(model: &SurrogateModel) -> anyhow::Result<RolloutMetrics> {
 }
 
 fn run_eval(args: &Args, dir: &Path, ds: &Dataset, opts: &EvalOptions) -> anyhow::Result<()> {
-    let model = surrogate::io::load(dir)?;
+    let model = pcm_surrogate::io::load(dir)?;
     let metrics = evaluate(&model, ds, opts)?;
     let policy_like = twin_rollouts(&model)?;
     if let Some(path) = &args.dump {
@@ -372,19 +372,19 @@ fn dump(model: &SurrogateModel, ds: &Dataset, n: usize, path: &Path) -> anyhow::
     let set = WindowSet::<f32>::build("dump data", ds, model.variant(), model.target(), norm)?;
     let n = n.min(set.len());
     let ni = set.input_size;
-    let per = surrogate::WINDOW * ni;
+    let per = pcm_surrogate::WINDOW * ni;
     let mut ws = model.workspace(n);
     let mut out = vec![0.0f32; n * 3];
     model
         .lstm
         .forward(&set.inputs[..n * per], n, &mut ws, &mut out);
     let d = Dump {
-        window: surrogate::WINDOW,
+        window: pcm_surrogate::WINDOW,
         input_size: ni,
         inputs: (0..n)
             .map(|w| {
-                (0..surrogate::WINDOW)
-                    .map(|t| set.inputs[(w * surrogate::WINDOW + t) * ni..][..ni].to_vec())
+                (0..pcm_surrogate::WINDOW)
+                    .map(|t| set.inputs[(w * pcm_surrogate::WINDOW + t) * ni..][..ni].to_vec())
                     .collect()
             })
             .collect(),
@@ -398,7 +398,7 @@ fn dump(model: &SurrogateModel, ds: &Dataset, n: usize, path: &Path) -> anyhow::
             .collect(),
     };
     let text = serde_json::to_vec_pretty(&d)?;
-    pcm_dynamics::fsio::write_atomic(path, |w| w.write_all(&text))?;
+    pcm_core::fsio::write_atomic(path, |w| w.write_all(&text))?;
     Ok(())
 }
 

@@ -4,8 +4,8 @@
 //! Run: `cargo bench -p pcm-env --bench env`.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use pcm_dynamics::twin::Twin;
 use pcm_env::{Autoreset, EnvConfig, ParBatch, ReachEnv, VecEnv, PAPER_TASK_1};
+use pcm_twin::Twin;
 use std::hint::black_box;
 
 fn single(c: &mut Criterion) {
@@ -69,7 +69,7 @@ fn vectorised(c: &mut Criterion) {
 }
 
 fn surrogate(c: &mut Criterion) {
-    use pcm_dynamics::surrogate::{Surrogate, SurrogateModel, Variant};
+    use pcm_surrogate::{Surrogate, SurrogateModel, Variant};
     // The paper's size: one LSTM layer of 200 units (untrained weights: speed only).
     let arm = Surrogate::new(SurrogateModel::untrained(Variant::Pressures, 200, 0));
     let mut g = c.benchmark_group("surrogate_env");

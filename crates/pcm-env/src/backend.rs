@@ -4,9 +4,9 @@
 
 use std::path::{Path, PathBuf};
 
-use pcm_dynamics::surrogate::{Surrogate, SurrogateBatch};
-use pcm_dynamics::twin::{Twin, TwinConfig};
-use pcm_dynamics::{BatchDynamics, Dynamics, DynamicsError, Position, Pressures};
+use pcm_core::{BatchDynamics, Dynamics, DynamicsError, Position, Pressures};
+use pcm_surrogate::{Surrogate, SurrogateBatch};
+use pcm_twin::{Twin, TwinConfig};
 
 use crate::error::EnvError;
 use crate::ParBatch;

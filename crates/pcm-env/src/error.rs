@@ -1,8 +1,8 @@
 //! The error type of the environment crate.
 
-use pcm_dynamics::surrogate::SurrogateError;
-use pcm_dynamics::twin::TwinConfigError;
-use pcm_dynamics::DynamicsError;
+use pcm_core::DynamicsError;
+use pcm_surrogate::SurrogateError;
+use pcm_twin::TwinConfigError;
 use thiserror::Error;
 
 /// Everything that can go wrong in a task, a task distribution or an environment.

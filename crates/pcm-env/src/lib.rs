@@ -1,6 +1,6 @@
 //! Reaching tasks, the task distribution p(T) and the reinforcement-learning environment of
 //! SPEC §6 — single ([`ReachEnv`]) and vectorised ([`VecEnv`]) — over any
-//! [`pcm_dynamics::Dynamics`] backend (the twin, the LSTM surrogate, the real arm).
+//! [`pcm_core::Dynamics`] backend (the twin, the LSTM surrogate, the real arm).
 //!
 //! # The task
 //!
@@ -19,7 +19,7 @@
 //!
 //! ```
 //! use pcm_env::{EnvConfig, ReachEnv, PAPER_TASK_1};
-//! use pcm_dynamics::twin::Twin;
+//! use pcm_twin::Twin;
 //!
 //! let mut env = ReachEnv::new(Twin::default(), EnvConfig::default(), PAPER_TASK_1)?;
 //! let (obs, info) = env.reset(Some(7), None)?;          // seed 7, start at rest
@@ -34,13 +34,13 @@
 //!
 //! # Vectorised environment (rollouts)
 //!
-//! [`VecEnv`] holds B arms with their own tasks over one [`pcm_dynamics::BatchDynamics`] (the
+//! [`VecEnv`] holds B arms with their own tasks over one [`pcm_core::BatchDynamics`] (the
 //! surrogate's native batch, or [`ParBatch`] of twins stepped in parallel), and steps them all
 //! in one call without allocating:
 //!
 //! ```
 //! use pcm_env::{EnvConfig, ParBatch, VecEnv, Task, PAPER_TASK_1, PAPER_TASK_2};
-//! use pcm_dynamics::twin::Twin;
+//! use pcm_twin::Twin;
 //!
 //! let tasks = [PAPER_TASK_1, PAPER_TASK_2, PAPER_TASK_1];
 //! let mut env = VecEnv::new(ParBatch::new(Twin::default(), 3), EnvConfig::default(), &tasks)?;
@@ -65,7 +65,10 @@
 //! Arm b of a [`VecEnv`] equals a [`ReachEnv`] reset with the same seeds and driven by the same
 //! actions, step by step.
 
+#![forbid(unsafe_code)]
+
 pub mod backend;
+pub mod batch;
 pub mod config;
 pub mod error;
 pub mod reach;
@@ -74,14 +77,12 @@ pub mod task;
 pub mod vec;
 
 pub use backend::{AnyArm, AnyBatch, DynamicsSource};
+pub use batch::{ParBatch, PAR_CHUNK};
 pub use config::{
     normalize_position, EnvConfig, ObsMode, RewardKind, ACTION_DIM, MAX_OBS_DIM,
     POSITION_CENTER_MM, POSITION_OBS_LIMIT, POSITION_SCALE_MM,
 };
 pub use error::EnvError;
-/// B copies of a single-arm backend stepped in parallel chunks: [`pcm_dynamics::Batch`] under
-/// the name the environment's callers use.
-pub use pcm_dynamics::Batch as ParBatch;
 pub use reach::ReachEnv;
 pub use step::{apply_action, reward, Observation, SeedStream, Step, StepInfo};
 pub use task::{Task, TaskDistribution, HARDWARE_TASK, PAPER_TASK_1, PAPER_TASK_2};

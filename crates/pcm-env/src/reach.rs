@@ -1,6 +1,6 @@
 //! The single reaching environment over any [`Dynamics`] backend.
 
-use pcm_dynamics::{Dynamics, Position, Pressures, N_MUSCLES};
+use pcm_core::{Dynamics, Position, Pressures, N_MUSCLES};
 
 use crate::config::EnvConfig;
 use crate::error::EnvError;

@@ -1,7 +1,7 @@
 //! The pieces of one environment step shared by the single and the vectorised environment:
 //! applying an action to the commanded pressures, the reward, the observation and the step info.
 
-use pcm_dynamics::{Position, Pressures, N_MUSCLES};
+use pcm_core::{Position, Pressures, N_MUSCLES};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{normalize_position, EnvConfig, ObsMode, RewardKind, MAX_OBS_DIM};

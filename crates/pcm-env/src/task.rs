@@ -1,9 +1,9 @@
 //! Reaching tasks (a target position) and the task distribution p(T) of SPEC §6.
 
-use pcm_dynamics::babble::TASK_BOX_MM;
-use pcm_dynamics::ik::{is_reachable, REACH_TOLERANCE_MM};
-use pcm_dynamics::twin::TwinConfig;
-use pcm_dynamics::Position;
+use pcm_core::Position;
+use pcm_twin::babble::TASK_BOX_MM;
+use pcm_twin::ik::{is_reachable, REACH_TOLERANCE_MM};
+use pcm_twin::TwinConfig;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -36,7 +36,7 @@ pub const PAPER_TASK_2: Task = Task::new([22.0, -166.0, 736.0]);
 pub const HARDWARE_TASK: Task = Task::new([40.0, 80.0, 740.0]);
 
 /// The task distribution p(T): targets uniform over an axis-aligned box, keeping only those the
-/// twin reaches statically ([`pcm_dynamics::ik::is_reachable`] within `tolerance_mm`).
+/// twin reaches statically ([`pcm_twin::ik::is_reachable`] within `tolerance_mm`).
 ///
 /// Defaults are the paper's ranges ([`TASK_BOX_MM`]): x ∈ [−200, 200], y ∈ [−200, 200], z ∈ [630, 830] mm,
 /// tolerance 0.5 mm. Sampling is seeded and deterministic (the same seed gives the same tasks,

@@ -1,6 +1,6 @@
 //! The vectorised reaching environment: B arms with their own tasks, stepped in one batched call.
 
-use pcm_dynamics::{BatchDynamics, Position, Pressures, N_MUSCLES};
+use pcm_core::{BatchDynamics, Position, Pressures, N_MUSCLES};
 use serde::{Deserialize, Serialize};
 
 use crate::config::EnvConfig;

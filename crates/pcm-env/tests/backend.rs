@@ -1,8 +1,8 @@
 //! Choosing the backend by name: the twin, a saved surrogate, and the errors of a bad directory.
 
-use pcm_dynamics::surrogate::{Surrogate, SurrogateModel, Variant};
-use pcm_dynamics::twin::TwinConfig;
 use pcm_env::{DynamicsSource, EnvConfig, EnvError, ReachEnv, VecEnv, PAPER_TASK_1};
+use pcm_surrogate::{Surrogate, SurrogateModel, Variant};
+use pcm_twin::TwinConfig;
 
 #[test]
 fn twin_and_saved_surrogate_open_by_name_and_agree_single_vs_batched() {

@@ -3,12 +3,12 @@
 mod fake;
 
 use fake::FakeArm;
-use pcm_dynamics::twin::{Twin, TwinConfig};
-use pcm_dynamics::Dynamics;
+use pcm_core::Dynamics;
 use pcm_env::{
     normalize_position, reward, EnvConfig, EnvError, ObsMode, ReachEnv, RewardKind, Task,
     PAPER_TASK_1,
 };
+use pcm_twin::{Twin, TwinConfig};
 
 fn env(noise: f64, mode: ObsMode) -> ReachEnv<FakeArm> {
     let cfg = EnvConfig {

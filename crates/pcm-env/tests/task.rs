@@ -1,8 +1,8 @@
 //! Tasks and the task distribution: reachability, seeding, the paper's tasks.
 
-use pcm_dynamics::ik::is_reachable;
-use pcm_dynamics::twin::TwinConfig;
 use pcm_env::{EnvError, Task, TaskDistribution, HARDWARE_TASK, PAPER_TASK_1, PAPER_TASK_2};
+use pcm_twin::ik::is_reachable;
+use pcm_twin::TwinConfig;
 
 #[test]
 fn the_paper_tasks_are_named_and_reachable() {

@@ -3,12 +3,12 @@
 mod fake;
 
 use fake::FakeArm;
-use pcm_dynamics::twin::Twin;
-use pcm_dynamics::{Batch, BatchDynamics, Dynamics};
+use pcm_core::{BatchDynamics, Dynamics};
 use pcm_env::{
     Autoreset, EnvConfig, EnvError, ObsMode, ParBatch, ReachEnv, Task, VecEnv, PAPER_TASK_1,
     PAPER_TASK_2,
 };
+use pcm_twin::Twin;
 
 fn tasks(n: usize) -> Vec<Task> {
     (0..n)
@@ -110,7 +110,7 @@ fn vec_env_equals_single_envs_on_a_fake_backend_in_every_mode() {
     ] {
         for obs_mode in [ObsMode::Pressures, ObsMode::Goal] {
             let arm = FakeArm::new(0.5);
-            compare(arm.clone(), Batch::new(arm, 5), mode, obs_mode, 25);
+            compare(arm.clone(), ParBatch::new(arm, 5), mode, obs_mode, 25);
         }
     }
 }
@@ -128,7 +128,7 @@ fn vec_env_equals_single_envs_on_the_twin_with_parallel_batches() {
     );
     compare(
         twin.clone(),
-        Batch::new(twin, 3),
+        ParBatch::new(twin, 3),
         Autoreset::SameStep,
         ObsMode::Pressures,
         12,
@@ -167,8 +167,12 @@ fn lock_step_rollouts_fill_caller_buffers_and_stop_at_the_horizon() {
 #[test]
 fn bad_batches_are_errors_that_change_nothing() {
     let arm = FakeArm::new(0.0);
-    let mut venv =
-        VecEnv::new(Batch::new(arm.clone(), 3), EnvConfig::default(), &tasks(3)).unwrap();
+    let mut venv = VecEnv::new(
+        ParBatch::new(arm.clone(), 3),
+        EnvConfig::default(),
+        &tasks(3),
+    )
+    .unwrap();
     let mut out = venv.output();
     assert!(matches!(
         venv.step(&[0.0; 18], &mut out),
@@ -200,7 +204,7 @@ fn bad_batches_are_errors_that_change_nothing() {
         Err(EnvError::ArmIndex { index: 3, len: 3 })
     ));
     assert!(venv.set_tasks(&tasks(2)).is_err());
-    assert!(VecEnv::new(Batch::new(arm, 2), EnvConfig::default(), &tasks(3)).is_err());
+    assert!(VecEnv::new(ParBatch::new(arm, 2), EnvConfig::default(), &tasks(3)).is_err());
     venv.step(&[0.1; 18], &mut out).unwrap();
     assert!((0..3).all(|b| venv.t(b) == 1));
 }
@@ -209,7 +213,7 @@ fn bad_batches_are_errors_that_change_nothing() {
 fn per_arm_tasks_drive_per_arm_rewards() {
     let arm = FakeArm::new(0.0);
     let mut venv = VecEnv::new(
-        Batch::new(arm, 2),
+        ParBatch::new(arm, 2),
         EnvConfig::default(),
         &[PAPER_TASK_1, PAPER_TASK_1],
     )
@@ -228,7 +232,7 @@ fn per_arm_tasks_drive_per_arm_rewards() {
 
 #[test]
 fn vec_env_equals_single_envs_on_the_surrogate_batch() {
-    use pcm_dynamics::surrogate::{Surrogate, SurrogateModel, Variant};
+    use pcm_surrogate::{Surrogate, SurrogateModel, Variant};
     for variant in [Variant::Pressures, Variant::Narx] {
         let arm = Surrogate::new(SurrogateModel::untrained(variant, 8, 3));
         compare(

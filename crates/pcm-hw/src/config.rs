@@ -5,7 +5,7 @@
 //! inputs, 0–600 kPa on 0–10000 counts; see `config/hw-example.toml`), unknown keys are
 //! rejected, and [`HwConfig::validate`] names the field, the value and what was expected.
 
-use pcm_dynamics::{Position, N_MUSCLES};
+use pcm_core::{Position, N_MUSCLES};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Duration;

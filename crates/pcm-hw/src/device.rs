@@ -20,7 +20,7 @@ use crate::rtu;
 use crate::supervisor::{Fault, FaultKind, Filtered, SafetyError, SafetyState, Supervisor};
 use crate::tracker::{TrackerError, TrackerHealth, UdpTracker};
 use crate::transport::{open_serial, Transport};
-use pcm_dynamics::{Dynamics, DynamicsError, Position, Pressures, N_MUSCLES};
+use pcm_core::{Dynamics, DynamicsError, Position, Pressures, N_MUSCLES};
 use pcm_log::{CommandMsg, Logger, PositionMsg, PositionSource, SafetyKind, SafetyMsg};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -838,7 +838,7 @@ impl<T: Transport> Dynamics for Device<T> {
     /// On hardware the seed has no effect; the arm is driven to `pressures` (slew-limited) and
     /// held there for `control.settle_periods` periods.
     fn reset(&mut self, pressures: &Pressures, _seed: u64) -> Result<Position, DynamicsError> {
-        pcm_dynamics::check_finite("initial pressures", pressures)?;
+        pcm_core::check_finite("initial pressures", pressures)?;
         let mut pos = None;
         for _ in 0..self.cfg.control.settle_periods.max(1) {
             pos = Some(self.step(pressures)?);

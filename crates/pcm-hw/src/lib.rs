@@ -1,6 +1,8 @@
 //! Hardware driver for the pneumatic arm (SPEC §10): Modbus RTU valve bus over a serial port, UDP
-//! position tracker, safety supervisor, device lifecycle, a [`pcm_dynamics::Dynamics`]
-//! implementation over the device, and an emulated device (the twin behind a pseudo-terminal).
+//! position tracker, safety supervisor, device lifecycle, and a [`pcm_core::Dynamics`]
+//! implementation over the device. The emulated device (the twin behind a pseudo-terminal) is the
+//! crate `pcm-emu`; this crate depends on `pcm-core` only, so the safety-critical code compiles
+//! no numerics (no LSTM, faer, rayon, safetensors or nalgebra).
 //!
 //! ```no_run
 //! use pcm_hw::{config::HwConfig, device::Device};
@@ -27,12 +29,13 @@
 //! port), [`client`] (transactions), [`config`] (the TOML hardware description), [`supervisor`]
 //! (limits, slew, latching faults), [`tracker`] (UDP positions), [`device`] (lifecycle, cycle,
 //! watchdogs, `Dynamics`), [`watched`] (a keeper thread for the command deadline), [`stop`]
-//! (panic hook), [`emulator`] (the twin on a pseudo-terminal, with fault injection).
+//! (panic hook).
+
+#![forbid(unsafe_code)]
 
 pub mod client;
 pub mod config;
 pub mod device;
-pub mod emulator;
 pub mod rtu;
 pub mod stop;
 pub mod supervisor;

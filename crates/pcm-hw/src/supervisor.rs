@@ -18,7 +18,7 @@
 //! re-arms by itself.
 
 use crate::config::{HwConfig, Scaling};
-use pcm_dynamics::{Pressures, N_MUSCLES};
+use pcm_core::{Pressures, N_MUSCLES};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 

@@ -11,7 +11,7 @@
 //! so a frozen tracker that keeps repeating one frame goes stale like a silent one.
 
 use crate::config::TrackerFormat;
-use pcm_dynamics::Position;
+use pcm_core::Position;
 use serde::Deserialize;
 use std::net::UdpSocket;
 use std::time::{Duration, Instant};

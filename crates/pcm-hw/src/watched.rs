@@ -9,7 +9,7 @@
 use crate::device::Device;
 use crate::supervisor::SafetyState;
 use crate::transport::Transport;
-use pcm_dynamics::{Dynamics, DynamicsError, Position, Pressures};
+use pcm_core::{Dynamics, DynamicsError, Position, Pressures};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;

@@ -58,6 +58,8 @@
 //! # Ok(()) }
 //! ```
 
+#![forbid(unsafe_code)]
+
 pub mod channels;
 pub mod export;
 pub mod float;

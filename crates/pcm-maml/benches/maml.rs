@@ -5,10 +5,10 @@
 //! `cargo bench -p pcm-maml --bench maml`
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use pcm_dynamics::surrogate::{Surrogate, SurrogateModel, Variant};
-use pcm_dynamics::twin::{Twin, TwinConfig};
 use pcm_env::{EnvConfig, ParBatch, VecEnv, PAPER_TASK_1};
 use pcm_maml::{adapt, AdaptConfig, Arch, GaussianMlp, MamlConfig, MamlError, Trainer};
+use pcm_surrogate::{Surrogate, SurrogateModel, Variant};
+use pcm_twin::{Twin, TwinConfig};
 use std::hint::black_box;
 
 fn policy_ops(c: &mut Criterion) {

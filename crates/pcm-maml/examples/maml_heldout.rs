@@ -12,9 +12,9 @@
 //! `train` applies to a new run only (a resumed run keeps its checkpoint's configuration);
 //! `reward=squared|distance` changes the adaptation environment's reward from the run's.
 
-use pcm_dynamics::twin::TwinConfig;
 use pcm_env::{DynamicsSource, Task, TaskDistribution, VecEnv, PAPER_TASK_1, PAPER_TASK_2};
 use pcm_maml::{adapt, run_training, AdaptConfig, GaussianMlp, MamlConfig, MamlError, Trainer};
+use pcm_twin::TwinConfig;
 use std::collections::HashMap;
 use std::path::PathBuf;
 

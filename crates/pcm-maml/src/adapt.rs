@@ -20,7 +20,7 @@ use crate::policy::GaussianMlp;
 use crate::returns::{check_discount, AdvantageNorm};
 use crate::rollout::{derive_seed, rollout, ActionMode, Rollout};
 use crate::MamlError;
-use pcm_dynamics::{BatchDynamics, Position};
+use pcm_core::{BatchDynamics, Position};
 use pcm_env::VecEnv;
 use pcm_num::{Adam, AdamConfig, Float};
 use serde::{Deserialize, Serialize};
@@ -389,9 +389,9 @@ mod tests {
         assert!(e.to_string().contains("log_std_final"), "{e}");
     }
 
-    fn small_env(n: usize) -> VecEnv<pcm_dynamics::Batch<pcm_dynamics::twin::Twin>> {
-        use pcm_dynamics::twin::Twin;
-        let b = pcm_dynamics::Batch::new(Twin::default(), n);
+    fn small_env(n: usize) -> VecEnv<pcm_env::ParBatch<pcm_twin::Twin>> {
+        use pcm_twin::Twin;
+        let b = pcm_env::ParBatch::new(Twin::default(), n);
         VecEnv::new(
             b,
             pcm_env::EnvConfig::default(),

@@ -129,10 +129,10 @@ pub fn save(dir: &Path, pol: &GaussianMlp<f32>, meta: &PolicyMeta) -> Result<(),
         }
     };
     let wpath = dir.join(WEIGHTS_FILE);
-    pcm_dynamics::fsio::write_atomic(&wpath, |w| w.write_all(&buf)).map_err(io(wpath.clone()))?;
+    pcm_core::fsio::write_atomic(&wpath, |w| w.write_all(&buf)).map_err(io(wpath.clone()))?;
     let pretty = serde_json::to_string_pretty(meta).map_err(|e| ck_err(dir, e.to_string()))?;
     let mpath = dir.join(META_FILE);
-    pcm_dynamics::fsio::write_atomic(&mpath, |w| {
+    pcm_core::fsio::write_atomic(&mpath, |w| {
         w.write_all(pretty.as_bytes())?;
         w.write_all(b"\n")
     })

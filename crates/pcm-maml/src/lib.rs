@@ -15,6 +15,7 @@
 //! Everything numeric is generic over [`pcm_num::Float`]: training runs in `f32`, the
 //! derivative tests in `f64`.
 
+#![forbid(unsafe_code)]
 // Index loops read like the equations they implement.
 #![allow(clippy::needless_range_loop)]
 

@@ -9,7 +9,7 @@ use crate::meta::Samples;
 use crate::policy::GaussianMlp;
 use crate::returns::{discounted_returns, gae, AdvantageNorm};
 use crate::MamlError;
-use pcm_dynamics::{BatchDynamics, Position};
+use pcm_core::{BatchDynamics, Position};
 use pcm_env::VecEnv;
 use pcm_num::Float;
 use rand::SeedableRng;
@@ -44,7 +44,7 @@ pub struct Rollout {
     /// Measured tip positions after each step, B·H.
     pub positions: Vec<Position>,
     /// Commanded pressures after each step (kPa), B·H.
-    pub commands: Vec<pcm_dynamics::Pressures>,
+    pub commands: Vec<pcm_core::Pressures>,
     /// Target of each trajectory, B.
     pub targets: Vec<Position>,
 }
@@ -215,8 +215,8 @@ pub fn rollout<B: BatchDynamics, T: Float>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use pcm_dynamics::twin::Twin;
-    use pcm_dynamics::Batch;
+    use pcm_env::ParBatch;
+    use pcm_twin::Twin;
 
     #[test]
     fn concat_keeps_every_trajectory_in_order() {
@@ -232,7 +232,7 @@ mod tests {
         .unwrap();
         let task = [pcm_env::PAPER_TASK_1];
         let mut env =
-            VecEnv::new(Batch::new(Twin::default(), 1), Default::default(), &task).unwrap();
+            VecEnv::new(ParBatch::new(Twin::default(), 1), Default::default(), &task).unwrap();
         let parts: Vec<Rollout> = (0..3)
             .map(|k| rollout(&mut env, &pol, k, ActionMode::Sample(k)).unwrap())
             .collect();

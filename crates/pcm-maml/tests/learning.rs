@@ -1,9 +1,9 @@
 //! A small learning check on the twin: meta-training must make the inner step useful and must
 //! improve the post-adaptation distance to the target; fails if learning breaks.
 
-use pcm_dynamics::twin::{Twin, TwinConfig};
 use pcm_env::ParBatch;
 use pcm_maml::{MamlConfig, MamlError, Trainer};
+use pcm_twin::{Twin, TwinConfig};
 
 #[test]
 fn meta_training_improves_post_adaptation_reaching_on_the_twin() {

@@ -3,8 +3,8 @@
 
 use std::path::Path;
 
-use pcm_dynamics::twin::TwinConfig;
 use pcm_env::DynamicsSource;
+use pcm_twin::TwinConfig;
 use pyo3::exceptions::{PyFileNotFoundError, PyValueError};
 use pyo3::prelude::*;
 

@@ -2,7 +2,7 @@
 //! errors into Python exceptions — never a panic on user input.
 
 use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
-use pcm_dynamics::DynamicsError;
+use pcm_core::DynamicsError;
 use pcm_env::EnvError;
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -183,7 +183,7 @@ pub fn config_json(obj: Option<&Bound<'_, PyAny>>, what: &str) -> PyResult<Optio
 /// noise seed `seed`, and return the position (mm) as a fresh array.
 pub fn reset_arm<'py>(
     py: Python<'py>,
-    arm: &mut impl pcm_dynamics::Dynamics,
+    arm: &mut impl pcm_core::Dynamics,
     pressures: Option<&Bound<'py, PyAny>>,
     seed: u64,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
@@ -199,7 +199,7 @@ pub fn reset_arm<'py>(
 /// position (mm) as a fresh array.
 pub fn step_arm<'py>(
     py: Python<'py>,
-    arm: &mut impl pcm_dynamics::Dynamics,
+    arm: &mut impl pcm_core::Dynamics,
     command: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let c = read6(command, "command")?;

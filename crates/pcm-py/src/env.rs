@@ -2,12 +2,12 @@
 //! only wraps the result (see `python/pcm/env.py`).
 
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
-use pcm_dynamics::twin::TwinConfig;
-use pcm_dynamics::Pressures;
+use pcm_core::Pressures;
 use pcm_env::{
     AnyArm, AnyBatch, Autoreset, EnvConfig, ObsMode, ReachEnv, RewardKind, StepInfo, Task,
     TaskDistribution, VecEnv, VecStep, MAX_OBS_DIM, PAPER_TASK_1,
 };
+use pcm_twin::TwinConfig;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
@@ -163,14 +163,14 @@ impl ReachCore {
     /// Upper pressure limit p_max (kPa).
     #[getter]
     fn p_max(&self) -> f64 {
-        use pcm_dynamics::Dynamics;
+        use pcm_core::Dynamics;
         self.env.dynamics().p_max()
     }
 
     /// Control period dt (s).
     #[getter]
     fn dt(&self) -> f64 {
-        use pcm_dynamics::Dynamics;
+        use pcm_core::Dynamics;
         self.env.dynamics().dt()
     }
 

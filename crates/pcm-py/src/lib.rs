@@ -6,6 +6,8 @@
 //! Every error on user input becomes a Python exception (`ValueError`, `TypeError`,
 //! `RuntimeError`), never a crash; batched work runs with the GIL released.
 
+#![forbid(unsafe_code)]
+
 mod backend;
 mod convert;
 mod env;

@@ -4,9 +4,9 @@
 use std::path::PathBuf;
 
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
-use pcm_dynamics::surrogate::model::RawWindow;
-use pcm_dynamics::surrogate::{Surrogate, SurrogateError, SurrogateModel, Variant, WINDOW};
-use pcm_dynamics::Dynamics;
+use pcm_core::Dynamics;
+use pcm_surrogate::model::RawWindow;
+use pcm_surrogate::{Surrogate, SurrogateError, SurrogateModel, Variant, WINDOW};
 use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyValueError};
 use pyo3::prelude::*;
 

@@ -2,10 +2,10 @@
 //! who want the models directly.
 
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
-use pcm_dynamics::ik::{is_reachable, solve_ik, IkOptions};
-use pcm_dynamics::twin::{Twin, TwinConfig};
-use pcm_dynamics::Dynamics;
+use pcm_core::Dynamics;
 use pcm_env::TaskDistribution;
+use pcm_twin::ik::{is_reachable, solve_ik, IkOptions};
+use pcm_twin::{Twin, TwinConfig};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyTuple;

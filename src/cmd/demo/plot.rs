@@ -93,6 +93,6 @@ pub fn line_chart(
     draw(&mut svg)
         .map_err(|e| anyhow::anyhow!("{e}"))
         .with_context(|| format!("cannot draw {}", path.display()))?;
-    pcm_dynamics::fsio::write_atomic(path, |w| w.write_all(svg.as_bytes()))?;
+    pcm_core::fsio::write_atomic(path, |w| w.write_all(svg.as_bytes()))?;
     Ok(())
 }

@@ -5,9 +5,9 @@
 use super::session::{configure_and_arm, finish, open};
 use super::Common;
 use anyhow::Context;
-use pcm_dynamics::babble::{babble, BabbleConfig};
-use pcm_dynamics::{Dynamics, DynamicsError, Position, Pressures};
+use pcm_core::{Dynamics, DynamicsError, Position, Pressures};
 use pcm_hw::device::Device;
+use pcm_twin::babble::{babble, BabbleConfig};
 use std::path::PathBuf;
 use std::time::Duration;
 

@@ -4,7 +4,7 @@
 use super::session::{load_config, log_path};
 use super::Common;
 use anyhow::Context;
-use pcm_hw::emulator::{twin_for, Emulator, Faults};
+use pcm_emu::{twin_for, Emulator, Faults};
 use pcm_hw::rtu::ExceptionCode;
 use pcm_log::{secs_to_ns, CommandMsg, Logger, LoggerOptions, SafetyKind, SafetyMsg};
 use std::io::Write;

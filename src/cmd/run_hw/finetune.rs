@@ -8,7 +8,7 @@ use super::control::{env_config, parse_target};
 use super::session::{configure_and_arm, open};
 use super::Common;
 use anyhow::{bail, Context};
-use pcm_dynamics::Batch;
+use pcm_env::ParBatch;
 use pcm_env::{Task, VecEnv};
 use pcm_hw::watched::Watched;
 use pcm_log::{EpisodeMsg, TargetMsg};
@@ -85,12 +85,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(log) = dev.logger() {
         log.target(t, &TargetMsg::new(args.target))?;
     }
-    let arms = Batch {
+    let arms = ParBatch {
         arms: vec![Watched::new(dev)?],
     };
     let mut env = VecEnv::new(arms, env_cfg, &[Task::new(args.target)])?;
     let dev_log =
-        |env: &VecEnv<Batch<Watched>>,
+        |env: &VecEnv<ParBatch<Watched>>,
          f: &mut dyn FnMut(&mut pcm_log::Logger, u64) -> Result<(), pcm_log::LogError>| {
             env.dynamics().arms[0].with(|d| {
                 let t = d.t_ns();

@@ -2,7 +2,7 @@
 //! through a first-order lag plus seeded noise, so every effect of the environment (clipping,
 //! seeding, lag between steps) is visible.
 
-use pcm_dynamics::{check_finite, Dynamics, DynamicsError, Position, Pressures};
+use pcm_core::{check_finite, Dynamics, DynamicsError, Position, Pressures};
 
 /// Fake arm: state s ← s + 0.5 (u − s) per step; tip = (s11 − s12, s21 − s22, 830 − Σ s / 10) +
 /// noise, noise from an LCG seeded at reset.

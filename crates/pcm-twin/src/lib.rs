@@ -1,0 +1,479 @@
+//! The physics twin of the two-section pneumatic arm (SPEC §3): it generates the training data,
+//! checks every policy and sits behind the emulated hardware.
+//!
+//! One control period of [`Twin::step`]:
+//! 1. the command is checked (finite) and clamped to [0, p_max];
+//! 2. for the first `delay_s` the valves still follow the previous command, then the new one
+//!    ([`pneumatics`]: transport delay, asymmetric lag, clamp, hysteresis);
+//! 3. in every substep the effective pressures drive the first-order mechanics of both sections
+//!    ([`mechanics`]: Tondu–Lopez muscles, backbone stiffness, D q̇ = Q − ∇U, linearly implicit);
+//! 4. the tip follows from the PCC kinematics ([`kinematics`]) plus seeded camera noise.
+//!
+//! Substep lengths are fixed when the twin is built: one substep covers the delay, the rest of
+//! the period is split into ⌈(dt − delay)/substep_s⌉ equal substeps.
+
+#![forbid(unsafe_code)]
+
+pub mod babble;
+pub mod ik;
+pub mod kinematics;
+pub mod mechanics;
+pub mod pneumatics;
+
+use kinematics::SectionQ;
+use mechanics::SectionMechanics;
+use nalgebra::Vector3;
+use pcm_core::{
+    check_finite, Dynamics, DynamicsError, Position, Pressures, MUSCLE_ANGLES_DEG, N_MUSCLES,
+};
+use pneumatics::{Hysteresis, LagFactors};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Every parameter of the twin, with the defaults of SPEC §3. Units are in the field names.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TwinConfig {
+    /// Control period dt (s).
+    pub dt_s: f64,
+    /// Longest mechanics/pneumatics substep inside a control period (s).
+    pub substep_s: f64,
+    /// Upper pressure limit p_max (kPa).
+    pub p_max_kpa: f64,
+    /// Rest length L₀ of each section and its muscles (mm).
+    pub section_length_mm: f64,
+    /// Pitch radius d of the muscles about the backbone (mm).
+    pub radius_mm: f64,
+    /// Muscle radius r₀ (mm).
+    pub muscle_radius_mm: f64,
+    /// Braid angle α₀ of the McKibben muscles (degrees).
+    pub braid_angle_deg: f64,
+    /// Tondu–Lopez correction factor k.
+    pub contraction_k: f64,
+    /// Muscle force gain (1 = nominal; for task-to-task variation studies).
+    pub muscle_gain: f64,
+    /// Axial backbone stiffness k_ax (N/m).
+    pub axial_stiffness_n_per_m: f64,
+    /// Bending stiffness EI (N·m²).
+    pub bending_stiffness_nm2: f64,
+    /// Damping of the bending coordinates Δx, Δy (N·s/m).
+    pub bending_damping_ns_per_m: f64,
+    /// Damping of the length coordinate s (N·s/m).
+    pub axial_damping_ns_per_m: f64,
+    /// Transport delay of the pressure supply (s), less than dt.
+    pub delay_s: f64,
+    /// Fill (pressurising) time constant (s).
+    pub tau_fill_s: f64,
+    /// Exhaust (venting) time constant (s).
+    pub tau_exhaust_s: f64,
+    /// Hysteresis half-height ΔP_h at p_max (kPa); the offset scales with pressure.
+    pub hysteresis_kpa: f64,
+    /// Hysteresis transition width (kPa).
+    pub hysteresis_width_kpa: f64,
+    /// Camera noise σ per axis (mm); 0 switches it off.
+    pub noise_mm: f64,
+}
+
+impl Default for TwinConfig {
+    fn default() -> Self {
+        Self {
+            dt_s: 0.1,
+            substep_s: 0.02,
+            p_max_kpa: 600.0,
+            section_length_mm: 415.0,
+            radius_mm: 37.5,
+            muscle_radius_mm: 8.0,
+            braid_angle_deg: 25.0,
+            contraction_k: 1.45,
+            muscle_gain: 1.0,
+            axial_stiffness_n_per_m: 4000.0,
+            bending_stiffness_nm2: 5.0,
+            bending_damping_ns_per_m: 100.0,
+            axial_damping_ns_per_m: 100.0,
+            delay_s: 0.01,
+            tau_fill_s: 0.1,
+            tau_exhaust_s: 0.2,
+            hysteresis_kpa: 15.0,
+            hysteresis_width_kpa: 30.0,
+            noise_mm: 0.5,
+        }
+    }
+}
+
+/// A twin parameter outside its valid range.
+#[derive(Debug, Error, PartialEq)]
+#[error("twin config: {field} = {value} is out of range: expected {expected}")]
+pub struct TwinConfigError {
+    /// The field name as in the TOML file.
+    pub field: &'static str,
+    /// The value given.
+    pub value: f64,
+    /// What was expected.
+    pub expected: &'static str,
+}
+
+impl TwinConfig {
+    /// Check every field; the error names the field, its value and the valid range.
+    pub fn validate(&self) -> Result<(), TwinConfigError> {
+        let check = |field: &'static str, value: f64, ok: bool, expected: &'static str| {
+            if ok && value.is_finite() {
+                Ok(())
+            } else {
+                Err(TwinConfigError {
+                    field,
+                    value,
+                    expected,
+                })
+            }
+        };
+        check(
+            "dt_s",
+            self.dt_s,
+            self.dt_s > 1e-4 && self.dt_s <= 10.0,
+            "0.0001 < dt_s <= 10",
+        )?;
+        check(
+            "substep_s",
+            self.substep_s,
+            self.substep_s > 1e-5 && self.substep_s <= self.dt_s,
+            "0.00001 < substep_s <= dt_s",
+        )?;
+        check(
+            "p_max_kpa",
+            self.p_max_kpa,
+            self.p_max_kpa > 0.0 && self.p_max_kpa <= 1000.0,
+            "0 < p_max_kpa <= 1000",
+        )?;
+        check(
+            "section_length_mm",
+            self.section_length_mm,
+            self.section_length_mm > 10.0 && self.section_length_mm < 5000.0,
+            "10 < section_length_mm < 5000",
+        )?;
+        check(
+            "radius_mm",
+            self.radius_mm,
+            self.radius_mm > 1.0 && self.radius_mm < 500.0,
+            "1 < radius_mm < 500",
+        )?;
+        check(
+            "muscle_radius_mm",
+            self.muscle_radius_mm,
+            self.muscle_radius_mm > 0.1 && self.muscle_radius_mm < 100.0,
+            "0.1 < muscle_radius_mm < 100",
+        )?;
+        check(
+            "braid_angle_deg",
+            self.braid_angle_deg,
+            self.braid_angle_deg > 5.0 && self.braid_angle_deg < 54.0,
+            "5 < braid_angle_deg < 54 (below the neutral angle 54.7°)",
+        )?;
+        check(
+            "contraction_k",
+            self.contraction_k,
+            self.contraction_k >= 1.0 && self.contraction_k < 3.0,
+            "1 <= contraction_k < 3",
+        )?;
+        check(
+            "muscle_gain",
+            self.muscle_gain,
+            self.muscle_gain > 0.0 && self.muscle_gain < 10.0,
+            "0 < muscle_gain < 10",
+        )?;
+        check(
+            "axial_stiffness_n_per_m",
+            self.axial_stiffness_n_per_m,
+            self.axial_stiffness_n_per_m > 0.0,
+            "axial_stiffness_n_per_m > 0",
+        )?;
+        check(
+            "bending_stiffness_nm2",
+            self.bending_stiffness_nm2,
+            self.bending_stiffness_nm2 > 0.0,
+            "bending_stiffness_nm2 > 0",
+        )?;
+        check(
+            "bending_damping_ns_per_m",
+            self.bending_damping_ns_per_m,
+            self.bending_damping_ns_per_m > 0.0,
+            "bending_damping_ns_per_m > 0",
+        )?;
+        check(
+            "axial_damping_ns_per_m",
+            self.axial_damping_ns_per_m,
+            self.axial_damping_ns_per_m > 0.0,
+            "axial_damping_ns_per_m > 0",
+        )?;
+        check(
+            "delay_s",
+            self.delay_s,
+            self.delay_s >= 0.0 && self.delay_s < self.dt_s,
+            "0 <= delay_s < dt_s",
+        )?;
+        check(
+            "tau_fill_s",
+            self.tau_fill_s,
+            self.tau_fill_s >= 0.0 && self.tau_fill_s <= 100.0,
+            "0 <= tau_fill_s <= 100",
+        )?;
+        check(
+            "tau_exhaust_s",
+            self.tau_exhaust_s,
+            self.tau_exhaust_s >= 0.0 && self.tau_exhaust_s <= 100.0,
+            "0 <= tau_exhaust_s <= 100",
+        )?;
+        check(
+            "hysteresis_kpa",
+            self.hysteresis_kpa,
+            self.hysteresis_kpa >= 0.0 && self.hysteresis_kpa <= 0.25 * self.p_max_kpa,
+            "0 <= hysteresis_kpa <= p_max_kpa/4",
+        )?;
+        check(
+            "hysteresis_width_kpa",
+            self.hysteresis_width_kpa,
+            self.hysteresis_width_kpa >= 2.0 * self.hysteresis_kpa
+                && self.hysteresis_width_kpa <= self.p_max_kpa,
+            "2·hysteresis_kpa <= hysteresis_width_kpa <= p_max_kpa",
+        )?;
+        check(
+            "noise_mm",
+            self.noise_mm,
+            self.noise_mm >= 0.0 && self.noise_mm <= 100.0,
+            "0 <= noise_mm <= 100",
+        )?;
+        Ok(())
+    }
+
+    /// The SI-unit mechanics of one section (both sections are identical).
+    pub fn section_mechanics(&self) -> SectionMechanics {
+        let alpha = self.braid_angle_deg.to_radians();
+        let r0 = self.muscle_radius_mm * 1e-3;
+        SectionMechanics {
+            dirs: MUSCLE_ANGLES_DEG.map(|a| {
+                let psi = a.to_radians();
+                (psi.cos(), psi.sin())
+            }),
+            d: self.radius_mm * 1e-3,
+            l0: self.section_length_mm * 1e-3,
+            area: std::f64::consts::PI * r0 * r0,
+            a: 3.0 / alpha.tan().powi(2),
+            b: 1.0 / alpha.sin().powi(2),
+            k: self.contraction_k,
+            gain: self.muscle_gain,
+            k_ax: self.axial_stiffness_n_per_m,
+            ei: self.bending_stiffness_nm2,
+            c_bend: self.bending_damping_ns_per_m,
+            c_axial: self.axial_damping_ns_per_m,
+        }
+    }
+
+    /// Quasi-static tip (mm) at pressures `p` (kPa): both sections at equilibrium, hysteresis at
+    /// the centre of its loop, no lag and no noise.
+    pub fn static_tip(&self, p: &Pressures) -> Position {
+        let m = self.section_mechanics();
+        let rest = Vector3::new(0.0, 0.0, m.l0);
+        let q1 = m.equilibrium(rest, &[p[0] * 1e3, p[1] * 1e3, p[2] * 1e3]).0;
+        let q2 = m.equilibrium(rest, &[p[3] * 1e3, p[4] * 1e3, p[5] * 1e3]).0;
+        to_mm(kinematics::tip(&q1, &q2, m.d))
+    }
+
+    /// Quasi-static tip (mm) and its Jacobian with respect to the pressures (mm/kPa, 3 × 6),
+    /// from the implicit function theorem at equilibrium: ∂q/∂P = K⁻¹ ∂f/∂P,
+    /// ∂f/∂Pᵢ = vᵢ ∂Fᵢ/∂Pᵢ, then ∂tip/∂P = ∂tip/∂q · ∂q/∂P.
+    pub fn static_tip_jacobian(&self, p: &Pressures) -> (Position, [[f64; N_MUSCLES]; 3]) {
+        let m = self.section_mechanics();
+        let rest = Vector3::new(0.0, 0.0, m.l0);
+        let mut qs = [rest; 2];
+        let mut dq_dp = [[Vector3::zeros(); 3]; 2];
+        for sec in 0..2 {
+            let ps = [p[3 * sec] * 1e3, p[3 * sec + 1] * 1e3, p[3 * sec + 2] * 1e3];
+            let (q, k) = m.equilibrium(rest, &ps);
+            qs[sec] = q;
+            let l = m.lengths(&q);
+            for i in 0..3 {
+                let (c, s) = m.dirs[i];
+                // ∂f/∂Pᵢ per kPa.
+                let df = Vector3::new(c, s, -1.0) * (m.force_per_pressure(l[i]) * 1e3);
+                dq_dp[sec][i] = mechanics::solve3(&k, &df).unwrap_or_else(Vector3::zeros);
+            }
+        }
+        let (tip, jq) = kinematics::tip_jacobian(&qs[0], &qs[1], m.d);
+        let mut j = [[0.0; N_MUSCLES]; 3];
+        for (row, jrow) in j.iter_mut().enumerate() {
+            for (col, out) in jrow.iter_mut().enumerate() {
+                let (sec, i) = (col / 3, col % 3);
+                let dq = dq_dp[sec][i];
+                *out = 1e3 * (0..3).map(|k| jq[row][3 * sec + k] * dq[k]).sum::<f64>();
+            }
+        }
+        (to_mm(tip), j)
+    }
+}
+
+fn to_mm(v: Vector3<f64>) -> Position {
+    [v.x * 1e3, v.y * 1e3, v.z * 1e3]
+}
+
+/// The physics twin: a [`Dynamics`] backend with the full state (pressures, lag, hysteresis,
+/// section configurations, noise generator). [`Clone`] copies all of it.
+#[derive(Debug, Clone)]
+pub struct Twin {
+    cfg: TwinConfig,
+    mech: SectionMechanics,
+    hyst: Hysteresis,
+    /// Substep lengths: (delay phase, rest of the period) and the count of the latter.
+    h_delay: f64,
+    h_main: f64,
+    n_main: usize,
+    lag_delay: LagFactors,
+    lag_main: LagFactors,
+    /// Actual muscle pressures (kPa).
+    pressure: Pressures,
+    /// The command in force before the current one (the valves follow it during the delay).
+    prev_command: Pressures,
+    /// Hysteresis play states z ∈ [−1, 1].
+    z: Pressures,
+    /// Section configurations (m).
+    q: [SectionQ; 2],
+    rng: ChaCha8Rng,
+}
+
+impl Default for Twin {
+    fn default() -> Self {
+        Self::new(TwinConfig::default()).expect("the default twin config is valid")
+    }
+}
+
+impl Twin {
+    /// Build a twin at rest (zero pressures, settled) from a validated config.
+    pub fn new(cfg: TwinConfig) -> Result<Self, TwinConfigError> {
+        cfg.validate()?;
+        let mech = cfg.section_mechanics();
+        let h_delay = cfg.delay_s;
+        let rest_of_period = cfg.dt_s - cfg.delay_s;
+        let n_main = (rest_of_period / cfg.substep_s - 1e-9).ceil().max(1.0) as usize;
+        let h_main = rest_of_period / n_main as f64;
+        let rest = Vector3::new(0.0, 0.0, mech.l0);
+        Ok(Self {
+            hyst: Hysteresis {
+                amplitude: cfg.hysteresis_kpa,
+                width: cfg.hysteresis_width_kpa,
+                p_max: cfg.p_max_kpa,
+            },
+            h_delay,
+            h_main,
+            n_main,
+            lag_delay: LagFactors::new(h_delay, cfg.tau_fill_s, cfg.tau_exhaust_s),
+            lag_main: LagFactors::new(h_main, cfg.tau_fill_s, cfg.tau_exhaust_s),
+            pressure: [0.0; N_MUSCLES],
+            prev_command: [0.0; N_MUSCLES],
+            z: [0.0; N_MUSCLES],
+            q: [rest, rest],
+            rng: ChaCha8Rng::seed_from_u64(0),
+            mech,
+            cfg,
+        })
+    }
+
+    /// The configuration this twin was built from.
+    pub fn config(&self) -> &TwinConfig {
+        &self.cfg
+    }
+
+    /// Quasi-static tip at `p` (see [`TwinConfig::static_tip`]).
+    pub fn static_tip(&self, p: &Pressures) -> Position {
+        self.cfg.static_tip(p)
+    }
+
+    /// Current noise-free tip (mm).
+    pub fn true_tip(&self) -> Position {
+        to_mm(kinematics::tip(&self.q[0], &self.q[1], self.mech.d))
+    }
+
+    /// Actual muscle pressures after delay and lag (kPa).
+    pub fn pressures(&self) -> Pressures {
+        self.pressure
+    }
+
+    /// Section configurations q = (Δx, Δy, s) in mm.
+    pub fn sections(&self) -> [[f64; 3]; 2] {
+        self.q.map(|q| [q.x * 1e3, q.y * 1e3, q.z * 1e3])
+    }
+
+    /// One substep of length `h` towards `target` with lag factors `lag`.
+    #[inline]
+    fn substep(&mut self, target: &Pressures, lag: LagFactors, h: f64) {
+        let mut p_eff = [0.0; N_MUSCLES];
+        for i in 0..N_MUSCLES {
+            let old = self.pressure[i];
+            let new = pneumatics::lag_step(old, target[i], &lag, self.cfg.p_max_kpa);
+            self.z[i] = self.hyst.update(self.z[i], new - old);
+            self.pressure[i] = new;
+            p_eff[i] = self.hyst.effective(new, self.z[i]) * 1e3;
+        }
+        self.mech
+            .step(&mut self.q[0], &[p_eff[0], p_eff[1], p_eff[2]], h);
+        self.mech
+            .step(&mut self.q[1], &[p_eff[3], p_eff[4], p_eff[5]], h);
+    }
+
+    fn measure(&mut self) -> Position {
+        let mut tip = self.true_tip();
+        if self.cfg.noise_mm > 0.0 {
+            for v in &mut tip {
+                let n: f64 = StandardNormal.sample(&mut self.rng);
+                *v += self.cfg.noise_mm * n;
+            }
+        }
+        tip
+    }
+
+    fn clamp(&self, p: &Pressures) -> Pressures {
+        p.map(|v| v.clamp(0.0, self.cfg.p_max_kpa))
+    }
+}
+
+impl Dynamics for Twin {
+    fn dt(&self) -> f64 {
+        self.cfg.dt_s
+    }
+
+    fn p_max(&self) -> f64 {
+        self.cfg.p_max_kpa
+    }
+
+    fn reset(&mut self, pressures: &Pressures, seed: u64) -> Result<Position, DynamicsError> {
+        check_finite("initial pressures", pressures)?;
+        let p = self.clamp(pressures);
+        self.pressure = p;
+        self.prev_command = p;
+        self.z = [0.0; N_MUSCLES];
+        let rest = Vector3::new(0.0, 0.0, self.mech.l0);
+        for sec in 0..2 {
+            let ps = [p[3 * sec] * 1e3, p[3 * sec + 1] * 1e3, p[3 * sec + 2] * 1e3];
+            self.q[sec] = self.mech.equilibrium(rest, &ps).0;
+        }
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        Ok(self.measure())
+    }
+
+    fn step(&mut self, command: &Pressures) -> Result<Position, DynamicsError> {
+        check_finite("command", command)?;
+        let cmd = self.clamp(command);
+        if self.h_delay > 0.0 {
+            let prev = self.prev_command;
+            self.substep(&prev, self.lag_delay, self.h_delay);
+        }
+        for _ in 0..self.n_main {
+            self.substep(&cmd, self.lag_main, self.h_main);
+        }
+        self.prev_command = cmd;
+        Ok(self.measure())
+    }
+}
+
+#[cfg(test)]
+mod tests;
