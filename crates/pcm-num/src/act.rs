@@ -8,16 +8,34 @@
 //! outputs below 10⁻²⁰ to 0 and the f32 tanh never returns a subnormal number, so saturated
 //! networks do not fall into the slow subnormal arithmetic of x86 CPUs.
 
+use crate::float::sealed::{Sealed, Token};
 use crate::Float;
 
-/// σ(x) = 1 / (1 + e^(−x)) in place.
+/// σ(x) = 1 / (1 + e^(−x)) in place: exact for `f64`, the fast approximation of the module
+/// docs for `f32` (AVX2 + FMA where the CPU has it and [`crate::KernelPath`] allows it; the
+/// same bits either way).
+///
+/// ```
+/// let mut x = [0.0f64, 2.0];
+/// pcm_num::sigmoid_inplace(&mut x);
+/// assert_eq!(x[0], 0.5);
+/// ```
 pub fn sigmoid_inplace<T: Float>(x: &mut [T]) {
-    T::sigmoid_slice(x);
+    // No shape to check: the kernel reads and writes exactly the slice.
+    <T as Sealed>::sigmoid_slice(Token::new(), x);
 }
 
-/// tanh(x) in place.
+/// tanh(x) in place: exact for `f64`, the fast approximation of the module docs for `f32`
+/// (AVX2 + FMA where the CPU has it and [`crate::KernelPath`] allows it; the same bits either
+/// way).
+///
+/// ```
+/// let mut x = [0.0f64, 1.0];
+/// pcm_num::tanh_inplace(&mut x);
+/// assert_eq!(x, [0.0, 1.0f64.tanh()]);
+/// ```
 pub fn tanh_inplace<T: Float>(x: &mut [T]) {
-    T::tanh_slice(x);
+    <T as Sealed>::tanh_slice(Token::new(), x);
 }
 
 const LOG2E: f32 = std::f32::consts::LOG2_E;
@@ -91,37 +109,40 @@ fn tanh_loop(x: &mut [f32]) {
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
+    /// [`super::sigmoid_loop`] compiled for AVX2 + FMA (safe code; only the CPU features are
+    /// the caller's to check).
     #[target_feature(enable = "avx2,fma")]
     pub(super) fn sigmoid_avx2(x: &mut [f32]) {
         super::sigmoid_loop(x);
     }
 
+    /// [`super::tanh_loop`] compiled for AVX2 + FMA.
     #[target_feature(enable = "avx2,fma")]
     pub(super) fn tanh_avx2(x: &mut [f32]) {
         super::tanh_loop(x);
     }
-
-    pub(super) fn has_avx2() -> bool {
-        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
-    }
 }
 
-/// σ over an f32 slice, choosing the widest available instruction set.
+/// σ over an f32 slice, choosing the widest instruction set the CPU and [`crate::KernelPath`]
+/// allow.
 pub(crate) fn sigmoid_slice_f32(x: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
-    if x86::has_avx2() {
-        // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+    if crate::path::allows_avx2() && crate::path::x86::has_avx2() {
+        // SAFETY: the CPU supports AVX2 and FMA (detected just above); the function is safe
+        // code over the slice otherwise (bounds-checked loop).
         unsafe { x86::sigmoid_avx2(x) };
         return;
     }
     sigmoid_loop(x);
 }
 
-/// tanh over an f32 slice, choosing the widest available instruction set.
+/// tanh over an f32 slice, choosing the widest instruction set the CPU and
+/// [`crate::KernelPath`] allow.
 pub(crate) fn tanh_slice_f32(x: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
-    if x86::has_avx2() {
-        // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+    if crate::path::allows_avx2() && crate::path::x86::has_avx2() {
+        // SAFETY: the CPU supports AVX2 and FMA (detected just above); the function is safe
+        // code over the slice otherwise (bounds-checked loop).
         unsafe { x86::tanh_avx2(x) };
         return;
     }

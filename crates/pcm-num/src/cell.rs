@@ -19,6 +19,7 @@
 //! The f32 sigmoid outputs below [`crate::SIGMOID_FLUSH`] are 0 as in [`crate::sigmoid_inplace`];
 //! NaN propagates.
 
+use crate::float::sealed::{Sealed, Token};
 use crate::Float;
 
 /// One fused LSTM cell step for one window (see the module docs for the equations).
@@ -37,20 +38,28 @@ use crate::Float;
 /// assert_eq!(h[0], 0.5 * 0.5f64.tanh());
 /// ```
 ///
+/// The f32 kernel is chosen at run time from the CPU and [`crate::KernelPath`].
+///
 /// # Panics
-/// If `c.len() != h.len()` or `a`, `bias` are shorter than `4 · h.len()`.
+/// If `c.len() != h.len()` or `a`, `bias` are shorter than `4 · h.len()` (longer ones are
+/// used up to `4 · h.len()`).
 #[track_caller]
 pub fn lstm_cell<T: Float>(a: &[T], bias: &[T], c: &mut [T], h: &mut [T], first: bool, flush: T) {
     let nh = h.len();
+    // No overflow: T is f32 or f64 (sealed), so a slice holds at most isize::MAX / 4 of them.
+    let n4 = 4 * nh;
     assert!(
-        c.len() == nh && a.len() >= 4 * nh && bias.len() >= 4 * nh,
-        "lstm_cell: a {}, bias {}, c {}, h {} (need 4H, 4H, H, H)",
+        c.len() == nh && a.len() >= n4 && bias.len() >= n4,
+        "lstm_cell: shape mismatch: a {}, bias {}, c {}, h {} (need a, bias ≥ 4·h = {n4}, c = h)",
         a.len(),
         bias.len(),
         c.len(),
         nh
     );
-    T::lstm_cell_slice(&a[..4 * nh], &bias[..4 * nh], c, h, first, flush);
+    if nh == 0 {
+        return;
+    }
+    <T as Sealed>::lstm_cell_slice(Token::new(), &a[..n4], &bias[..n4], c, h, first, flush);
 }
 
 /// The generic loop (exact `std` functions through [`Float`]).
@@ -101,7 +110,12 @@ fn cell_loop_f32(a: &[f32], bias: &[f32], c: &mut [f32], h: &mut [f32], first: b
     }
 }
 
-/// The f32 cell step, choosing the widest available instruction set.
+/// The f32 cell step, choosing the widest instruction set the CPU and [`crate::KernelPath`]
+/// allow.
+///
+/// # Panics
+/// If the shapes are not those [`lstm_cell`] checks (`a`, `bias`: 4H; `c`, `h`: H), checked
+/// again here because the AVX-512 kernel relies on them.
 pub(crate) fn cell_f32(
     a: &[f32],
     bias: &[f32],
@@ -112,14 +126,21 @@ pub(crate) fn cell_f32(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        if x86::has_avx512() {
-            // SAFETY: the CPU supports AVX-512F (checked just above); the slice lengths are
-            // checked by `lstm_cell` (a, bias: 4H; c, h: H).
+        use crate::path::{self, x86::has_avx2, x86::has_avx512};
+        if path::allows_avx512() && has_avx512() {
+            let nh = h.len();
+            assert!(
+                a.len() >= 4 * nh && bias.len() >= 4 * nh && c.len() == nh,
+                "lstm_cell (f32 kernel): shape mismatch"
+            );
+            // SAFETY: the CPU supports AVX-512F (detected just above) and the slice lengths
+            // are those `cell_avx512` requires (asserted just above).
             unsafe { x86::cell_avx512(a, bias, c, h, first, flush) };
             return;
         }
-        if x86::has_avx2() {
-            // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+        if path::allows_avx2() && has_avx2() {
+            // SAFETY: the CPU supports AVX2 and FMA (detected just above); `cell_avx2` is
+            // safe code over the slices otherwise (bounds-checked loop).
             unsafe { x86::cell_avx2(a, bias, c, h, first, flush) };
             return;
         }
@@ -133,14 +154,8 @@ pub(crate) fn cell_f32(
 mod x86 {
     use std::arch::x86_64::*;
 
-    pub(super) fn has_avx512() -> bool {
-        std::is_x86_feature_detected!("avx512f")
-    }
-
-    pub(super) fn has_avx2() -> bool {
-        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
-    }
-
+    /// [`super::cell_loop_f32`] compiled for AVX2 + FMA (safe code; only the CPU features are
+    /// the caller's to check).
     #[target_feature(enable = "avx2,fma")]
     pub(super) fn cell_avx2(
         a: &[f32],
@@ -240,10 +255,14 @@ mod x86 {
     /// σ and tanh of `x` through the 16-lane functions (tests only).
     ///
     /// # Safety
-    /// The CPU must support AVX-512F; `x.len()` = `s.len()` = `t.len()`, a multiple of 16.
+    /// The CPU must support AVX-512F.
+    ///
+    /// # Panics
+    /// Unless `x.len()` = `s.len()` = `t.len()`, a multiple of 16.
     #[cfg(test)]
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn sig_tanh16(x: &[f32], s: &mut [f32], t: &mut [f32]) {
+        assert!(x.len() == s.len() && x.len() == t.len() && x.len().is_multiple_of(16));
         for k in (0..x.len()).step_by(16) {
             // SAFETY: k + 16 ≤ len for all three slices (multiples of 16, equal lengths).
             unsafe {
@@ -280,8 +299,11 @@ mod x86 {
             } else {
                 ((1u32 << left) - 1) as __mmask16
             };
-            // SAFETY: every lane read or written is inside its slice: lanes j..j+16 of a
-            // block of length nh, masked beyond nh (masked-off lanes are not accessed).
+            // SAFETY: j < nh and g ≤ 3, so every pointer formed (pa/pb + g·nh + j, pc/ph + j)
+            // points at an element of its slice (a, bias ≥ 4·nh, c = h = nh by the contract);
+            // the lanes loaded or stored are j..j + popcount(m) ≤ nh of the gate's block of nh
+            // (masked-off lanes are not accessed). `c` and `h` are distinct `&mut` borrows, `a`
+            // and `bias` shared ones, so no write aliases a read of another slice.
             unsafe {
                 let pre = |g: usize| {
                     _mm512_add_ps(
@@ -313,6 +335,7 @@ mod x86 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::{with_kernel_path, KernelPath};
 
     fn fill(n: usize, seed: u64, scale: f64) -> Vec<f64> {
         let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
@@ -328,8 +351,9 @@ mod tests {
 
     type CellFn = fn(&[f32], &[f32], &mut [f32], &mut [f32], bool, f32);
 
-    /// f32 (every dispatch path) against the exact f64 cell, for sizes with and without a tail
-    /// of the 16-lane loop, both with and without a previous cell state.
+    /// f32 (every kernel path, and the portable loop called directly) against the exact f64
+    /// cell, for sizes with and without a tail of the 16-lane loop, both with and without a
+    /// previous cell state.
     #[test]
     fn f32_cell_matches_the_exact_f64_cell() {
         for nh in [1usize, 5, 15, 16, 17, 33, 200] {
@@ -349,11 +373,15 @@ mod tests {
                     );
                     let (mut c_ref, mut h_ref) = (c_r, vec![0.0; nh]);
                     cell_generic(&a_r, &b_r, &mut c_ref, &mut h_ref, first, 1e-30);
-                    let paths: [(&str, CellFn); 2] =
-                        [("dispatch", lstm_cell::<f32>), ("loop", cell_loop_f32)];
-                    for (name, f) in paths {
+                    let paths: [(&str, KernelPath, CellFn); 4] = [
+                        ("auto", KernelPath::Auto, lstm_cell::<f32>),
+                        ("avx2", KernelPath::Avx2, lstm_cell::<f32>),
+                        ("fallback", KernelPath::Fallback, lstm_cell::<f32>),
+                        ("loop", KernelPath::Auto, cell_loop_f32),
+                    ];
+                    for (name, path, f) in paths {
                         let (mut c, mut h) = (c32_0.clone(), vec![0.0f32; nh]);
-                        f(&a32, &b32, &mut c, &mut h, first, 1e-30);
+                        with_kernel_path(path, || f(&a32, &b32, &mut c, &mut h, first, 1e-30));
                         for j in 0..nh {
                             // |c| ≤ 1 + |c_{t−1}|: absolute tolerance scaled with it.
                             let tol_c = 1e-6 * (1.0 + c_ref[j].abs());
@@ -379,7 +407,7 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn avx512_sigmoid_and_tanh_are_accurate_over_the_whole_range() {
-        if !x86::has_avx512() {
+        if !crate::path::x86::has_avx512() {
             return;
         }
         let mut x: Vec<f32> = (-5000..5000).map(|i| i as f32 * 0.011).collect();
@@ -391,7 +419,7 @@ mod tests {
             x.push(0.5);
         }
         let (mut s, mut t) = (vec![0.0f32; x.len()], vec![0.0f32; x.len()]);
-        // SAFETY: AVX-512F checked above; equal lengths, a multiple of 16.
+        // SAFETY: AVX-512F detected above (the lengths are asserted by `sig_tanh16`).
         unsafe { x86::sig_tanh16(&x, &mut s, &mut t) };
         let (mut worst_s, mut worst_t) = (0.0f64, 0.0f64);
         for (k, &v) in x.iter().enumerate() {

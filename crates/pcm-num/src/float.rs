@@ -6,10 +6,23 @@ use std::ops::{Add, AddAssign, Div, DivAssign, Mul, MulAssign, Neg, Sub, SubAssi
 
 /// A real floating-point scalar: `f32` (fast compute) or `f64` (gradient checks).
 ///
-/// Carries the arithmetic the networks need and a hidden hook to faer's matrix product, so
-/// generic code can call [`crate::gemm`] without naming faer's trait hierarchy.
+/// Carries the arithmetic the networks need. The trait is sealed: it is implemented for `f32`
+/// and `f64` only and cannot be implemented outside this crate. Its kernel hooks (the
+/// type-specific bodies of [`crate::gemm()`], [`crate::gemm_rows`], [`crate::lstm_cell`],
+/// [`crate::sigmoid_inplace`] and [`crate::tanh_inplace`]) live on the private supertrait and
+/// take a token only this crate can make, so outside code reaches the kernels only through
+/// those functions, which check the shapes.
+///
+/// Outside code cannot call a hook, for want of the token:
+///
+/// ```compile_fail
+/// fn cell<T: pcm_num::Float>(a: &[T], c: &mut [T], h: &mut [T]) {
+///     T::lstm_cell_slice(Default::default(), a, a, c, h, true, T::ZERO); // error: no token
+/// }
+/// ```
 pub trait Float:
-    Copy
+    sealed::Sealed
+    + Copy
     + Send
     + Sync
     + Debug
@@ -68,62 +81,10 @@ pub trait Float:
             e / (Self::ONE + e)
         }
     }
-
-    /// σ over a slice in place (see [`crate::sigmoid_inplace`]): exact for `f64`, a fast
-    /// vectorised approximation for `f32`.
-    fn sigmoid_slice(x: &mut [Self]) {
-        for v in x {
-            *v = v.sigmoid();
-        }
-    }
-
-    /// tanh over a slice in place (see [`crate::tanh_inplace`]): exact for `f64`, a fast
-    /// vectorised approximation for `f32`.
-    fn tanh_slice(x: &mut [Self]) {
-        for v in x {
-            *v = v.tanh();
-        }
-    }
-
-    /// The fused LSTM cell step over one window (see [`crate::lstm_cell`], which checks the
-    /// slice lengths): exact `std` arithmetic for `f64`, a fast vectorised kernel for `f32`.
-    #[doc(hidden)]
-    fn lstm_cell_slice(
-        a: &[Self],
-        bias: &[Self],
-        c: &mut [Self],
-        h: &mut [Self],
-        first: bool,
-        flush: Self,
-    ) {
-        crate::cell::cell_generic(a, bias, c, h, first, flush);
-    }
-
-    /// Hook used by [`crate::gemm_rows`] (shapes already checked).
-    #[doc(hidden)]
-    fn gemm_rows_hook(
-        a: crate::View<'_, Self>,
-        b: crate::View<'_, Self>,
-        c: crate::ViewMut<'_, Self>,
-        accumulate: bool,
-    ) {
-        crate::rows::rows_generic(a, b, c, accumulate);
-    }
-
-    /// Hook used by [`crate::gemm`]: `dst ← alpha·lhs·rhs (+ dst if accumulate)` in faer.
-    #[doc(hidden)]
-    fn faer_matmul(
-        dst: faer::MatMut<'_, Self>,
-        accumulate: bool,
-        lhs: faer::MatRef<'_, Self>,
-        rhs: faer::MatRef<'_, Self>,
-        alpha: Self,
-        par: faer::Par,
-    );
 }
 
 macro_rules! impl_float {
-    ($t:ty, $name:literal $(, $extra:item)*) => {
+    ($t:ty, $name:literal) => {
         impl Float for $t {
             const ZERO: Self = 0.0;
             const ONE: Self = 1.0;
@@ -169,13 +130,84 @@ macro_rules! impl_float {
             fn is_finite(self) -> bool {
                 <$t>::is_finite(self)
             }
+        }
+    };
+}
+
+impl_float!(f32, "f32");
+impl_float!(f64, "f64");
+
+/// The private supertrait of [`Float`]: seals it, and holds the kernel hooks.
+pub(crate) mod sealed {
+    use crate::{View, ViewMut};
+
+    /// Proof that the caller is inside this crate: the hooks take one, and only this crate can
+    /// make one ([`Token::new`] is crate-private; the type is not nameable outside).
+    #[derive(Debug, Clone, Copy)]
+    pub struct Token(());
+
+    impl Token {
+        /// A token, for the checked entry points of this crate.
+        #[inline]
+        pub(crate) const fn new() -> Self {
+            Token(())
+        }
+    }
+
+    /// Implemented for `f32` and `f64` only; not nameable outside the crate.
+    ///
+    /// Every hook expects the argument shapes already checked by its public entry point
+    /// (named per hook); the f32 hooks check again what their `unsafe` code relies on.
+    pub trait Sealed: Sized + Copy + 'static {
+        /// σ over a slice in place ([`crate::sigmoid_inplace`]).
+        fn sigmoid_slice(t: Token, x: &mut [Self]);
+
+        /// tanh over a slice in place ([`crate::tanh_inplace`]).
+        fn tanh_slice(t: Token, x: &mut [Self]);
+
+        /// The fused LSTM cell step ([`crate::lstm_cell`]): `a`, `bias` of length 4H, `c`, `h`
+        /// of length H.
+        fn lstm_cell_slice(
+            t: Token,
+            a: &[Self],
+            bias: &[Self],
+            c: &mut [Self],
+            h: &mut [Self],
+            first: bool,
+            flush: Self,
+        );
+
+        /// `C ← A·B (+ C)` ([`crate::gemm_rows`]): A m × k, B k × n, C m × n.
+        fn gemm_rows_hook(
+            t: Token,
+            a: View<'_, Self>,
+            b: View<'_, Self>,
+            c: ViewMut<'_, Self>,
+            accumulate: bool,
+        );
+
+        /// `dst ← alpha·lhs·rhs (+ dst if accumulate)` in faer ([`crate::gemm()`]).
+        fn faer_matmul(
+            t: Token,
+            dst: faer::MatMut<'_, Self>,
+            accumulate: bool,
+            lhs: faer::MatRef<'_, Self>,
+            rhs: faer::MatRef<'_, Self>,
+            alpha: Self,
+            par: faer::Par,
+        );
+    }
+
+    macro_rules! faer_matmul {
+        ($t:ty) => {
             #[inline]
             fn faer_matmul(
-                dst: faer::MatMut<'_, Self>,
+                _: Token,
+                dst: faer::MatMut<'_, $t>,
                 accumulate: bool,
-                lhs: faer::MatRef<'_, Self>,
-                rhs: faer::MatRef<'_, Self>,
-                alpha: Self,
+                lhs: faer::MatRef<'_, $t>,
+                rhs: faer::MatRef<'_, $t>,
+                alpha: $t,
                 par: faer::Par,
             ) {
                 let accum = if accumulate {
@@ -183,42 +215,92 @@ macro_rules! impl_float {
                 } else {
                     faer::Accum::Replace
                 };
+                // Safe code: faer checks the shapes itself.
                 faer::linalg::matmul::matmul(dst, accum, lhs, rhs, alpha, par);
             }
-            $($extra)*
-        }
-    };
-}
-
-impl_float!(
-    f32,
-    "f32",
-    fn sigmoid_slice(x: &mut [Self]) {
-        crate::act::sigmoid_slice_f32(x)
-    },
-    fn tanh_slice(x: &mut [Self]) {
-        crate::act::tanh_slice_f32(x)
-    },
-    fn lstm_cell_slice(
-        a: &[Self],
-        bias: &[Self],
-        c: &mut [Self],
-        h: &mut [Self],
-        first: bool,
-        flush: Self,
-    ) {
-        crate::cell::cell_f32(a, bias, c, h, first, flush)
-    },
-    fn gemm_rows_hook(
-        a: crate::View<'_, Self>,
-        b: crate::View<'_, Self>,
-        c: crate::ViewMut<'_, Self>,
-        accumulate: bool,
-    ) {
-        crate::rows::rows_f32(a, b, c, accumulate)
+        };
     }
-);
-impl_float!(f64, "f64");
+
+    impl Sealed for f32 {
+        #[inline]
+        fn sigmoid_slice(_: Token, x: &mut [f32]) {
+            crate::act::sigmoid_slice_f32(x)
+        }
+
+        #[inline]
+        fn tanh_slice(_: Token, x: &mut [f32]) {
+            crate::act::tanh_slice_f32(x)
+        }
+
+        #[inline]
+        fn lstm_cell_slice(
+            _: Token,
+            a: &[f32],
+            bias: &[f32],
+            c: &mut [f32],
+            h: &mut [f32],
+            first: bool,
+            flush: f32,
+        ) {
+            crate::cell::cell_f32(a, bias, c, h, first, flush)
+        }
+
+        #[inline]
+        fn gemm_rows_hook(
+            _: Token,
+            a: View<'_, f32>,
+            b: View<'_, f32>,
+            c: ViewMut<'_, f32>,
+            accumulate: bool,
+        ) {
+            crate::rows::rows_f32(a, b, c, accumulate)
+        }
+
+        faer_matmul!(f32);
+    }
+
+    impl Sealed for f64 {
+        #[inline]
+        fn sigmoid_slice(_: Token, x: &mut [f64]) {
+            for v in x {
+                *v = crate::Float::sigmoid(*v);
+            }
+        }
+
+        #[inline]
+        fn tanh_slice(_: Token, x: &mut [f64]) {
+            for v in x {
+                *v = v.tanh();
+            }
+        }
+
+        #[inline]
+        fn lstm_cell_slice(
+            _: Token,
+            a: &[f64],
+            bias: &[f64],
+            c: &mut [f64],
+            h: &mut [f64],
+            first: bool,
+            flush: f64,
+        ) {
+            crate::cell::cell_generic(a, bias, c, h, first, flush)
+        }
+
+        #[inline]
+        fn gemm_rows_hook(
+            _: Token,
+            a: View<'_, f64>,
+            b: View<'_, f64>,
+            c: ViewMut<'_, f64>,
+            accumulate: bool,
+        ) {
+            crate::rows::rows_generic(a, b, c, accumulate)
+        }
+
+        faer_matmul!(f64);
+    }
+}
 
 #[cfg(test)]
 mod tests {

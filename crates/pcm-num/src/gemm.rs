@@ -1,5 +1,6 @@
 //! Dense matrix products `C ← α·op(A)·op(B) + β·C` on row-major slices, over faer.
 
+use crate::float::sealed::{Sealed, Token};
 use crate::Float;
 use faer::Par;
 
@@ -7,6 +8,11 @@ use faer::Par;
 /// `data[i * stride + j]`, optionally used transposed ([`View::t`]).
 ///
 /// `rows()`/`cols()` report the shape of the matrix *as used* (after the transpose flag).
+///
+/// Invariant (relied on by the SIMD kernels): `stride ≥ cols` and `data` holds at least
+/// `(rows − 1)·stride + cols` elements when `rows, cols > 0`. Established by
+/// [`View::with_stride`]; the fields are private to this module and never change afterwards
+/// ([`View::t`] only flips the transpose flag).
 #[derive(Debug, Clone, Copy)]
 pub struct View<'a, T> {
     data: &'a [T],
@@ -30,11 +36,12 @@ impl<'a, T: Float> View<'a, T> {
     /// columns of a wider matrix).
     ///
     /// # Panics
-    /// If `stride < cols` or `data` is too short to hold the last row.
+    /// If `stride < cols`, `data` is too short to hold the last row, or the element count
+    /// overflows `usize`.
     #[track_caller]
     pub fn with_stride(data: &'a [T], rows: usize, cols: usize, stride: usize) -> Self {
         assert!(stride >= cols, "View: stride {stride} < cols {cols}");
-        let need = required_len(rows, cols, stride);
+        let need = required_len("View", rows, cols, stride);
         assert!(
             data.len() >= need,
             "View: {rows}x{cols} (stride {stride}) needs {need} elements, slice has {}",
@@ -95,7 +102,7 @@ impl<'a, T: Float> View<'a, T> {
 
     fn faer(&self) -> faer::MatRef<'a, T> {
         let m = faer::MatRef::from_row_major_slice_with_stride(
-            &self.data[..required_len(self.rows, self.cols, self.stride)],
+            &self.data[..required_len("View", self.rows, self.cols, self.stride)],
             self.rows,
             self.cols,
             self.stride.max(1),
@@ -109,6 +116,8 @@ impl<'a, T: Float> View<'a, T> {
 }
 
 /// A mutable row-major matrix view: element (i, j) is `data[i * stride + j]`.
+///
+/// Invariant as for [`View`], established by [`ViewMut::with_stride`].
 #[derive(Debug)]
 pub struct ViewMut<'a, T> {
     data: &'a mut [T],
@@ -130,11 +139,12 @@ impl<'a, T: Float> ViewMut<'a, T> {
     /// A row-major `rows × cols` matrix whose rows start `stride` elements apart.
     ///
     /// # Panics
-    /// If `stride < cols` or `data` is too short to hold the last row.
+    /// If `stride < cols`, `data` is too short to hold the last row, or the element count
+    /// overflows `usize`.
     #[track_caller]
     pub fn with_stride(data: &'a mut [T], rows: usize, cols: usize, stride: usize) -> Self {
         assert!(stride >= cols, "ViewMut: stride {stride} < cols {cols}");
-        let need = required_len(rows, cols, stride);
+        let need = required_len("ViewMut", rows, cols, stride);
         assert!(
             data.len() >= need,
             "ViewMut: {rows}x{cols} (stride {stride}) needs {need} elements, slice has {}",
@@ -169,13 +179,32 @@ impl<'a, T: Float> ViewMut<'a, T> {
     pub(crate) fn into_data(self) -> &'a mut [T] {
         self.data
     }
+
+    /// Sets every element of the matrix (not the gaps between rows) to `v`.
+    pub(crate) fn fill(self, v: T) {
+        let (rows, cols, stride) = (self.rows, self.cols, self.stride);
+        if rows == 0 || cols == 0 {
+            return;
+        }
+        for r in 0..rows {
+            self.data[r * stride..r * stride + cols].fill(v);
+        }
+    }
 }
 
-fn required_len(rows: usize, cols: usize, stride: usize) -> usize {
+/// Elements a `rows × cols` row-major matrix with the given row stride spans.
+///
+/// # Panics
+/// If the count overflows `usize` (so a huge `stride` cannot wrap around to a small length).
+#[track_caller]
+fn required_len(what: &str, rows: usize, cols: usize, stride: usize) -> usize {
     if rows == 0 || cols == 0 {
         0
     } else {
-        (rows - 1) * stride + cols
+        (rows - 1)
+            .checked_mul(stride)
+            .and_then(|x| x.checked_add(cols))
+            .unwrap_or_else(|| panic!("{what}: {rows}x{cols} (stride {stride}) overflows usize"))
     }
 }
 
@@ -212,14 +241,14 @@ pub fn gemm<T: Float>(
     let (kb, n) = (b.rows(), b.cols());
     assert!(
         k == kb && c.rows == m && c.cols == n,
-        "gemm: shapes op(A) {m}x{k}, op(B) {kb}x{n}, C {}x{}",
+        "gemm: shape mismatch: op(A) {m}x{k}, op(B) {kb}x{n}, C {}x{} (need op(A) m×k, op(B) k×n, C m×n)",
         c.rows,
         c.cols
     );
     if m == 0 || n == 0 {
         return;
     }
-    let need = required_len(c.rows, c.cols, c.stride);
+    let need = required_len("ViewMut", c.rows, c.cols, c.stride);
     let data = &mut c.data[..need];
     if beta != T::ONE && beta != T::ZERO {
         for r in 0..m {
@@ -241,7 +270,15 @@ pub fn gemm<T: Float>(
     // column-major), which would write outside the block.
     let dst = faer::MatMut::from_column_major_slice_with_stride_mut(data, n, m, c.stride.max(1))
         .transpose_mut();
-    T::faer_matmul(dst, beta != T::ZERO, a.faer(), b.faer(), alpha, par);
+    <T as Sealed>::faer_matmul(
+        Token::new(),
+        dst,
+        beta != T::ZERO,
+        a.faer(),
+        b.faer(),
+        alpha,
+        par,
+    );
 }
 
 #[cfg(test)]
@@ -389,7 +426,7 @@ mod tests {
     }
 
     #[test]
-    #[should_panic(expected = "gemm: shapes")]
+    #[should_panic(expected = "gemm: shape mismatch")]
     fn shape_mismatch_panics_with_message() {
         let a = [0.0f64; 6];
         let mut c = [0.0f64; 4];

@@ -3,7 +3,7 @@
 //! Everything here is generic over [`Float`] (implemented for `f32` and `f64`), so one network
 //! implementation runs in `f32` for speed and in `f64` for finite-difference gradient checks.
 //!
-//! - [`gemm`]: `C ← α·op(A)·op(B) + β·C` on row-major slices ([`View`], [`ViewMut`]), with
+//! - [`gemm()`]: `C ← α·op(A)·op(B) + β·C` on row-major slices ([`View`], [`ViewMut`]), with
 //!   transposes as flags ([`View::t`]); a thin wrapper over `faer::linalg::matmul::matmul`.
 //! - [`gemm_rows`]: `C ← A·B (+ C)` for a few rows against a cache-resident B (the gate
 //!   products of batched inference; an AVX-512 kernel for f32 where available).
@@ -13,16 +13,25 @@
 //! - The fused LSTM cell step of inference, [`lstm_cell`] (bias, gate nonlinearities, cell
 //!   update and hidden output in one pass; AVX-512 for f32 where available).
 //! - Small vector kernels: [`dot`], [`axpy`], [`scale`], [`sum_sq`], [`all_finite`].
+//! - The kernel switch: [`KernelPath`], [`set_kernel_path`], [`with_kernel_path`] (force the
+//!   portable fallback, or cap at AVX2, for the process or one thread; also
+//!   `PCM_NUM_FORCE_FALLBACK=1`) and [`kernel_path`] (which path is active).
 //!
-//! Shape mismatches in [`gemm`] are programming errors and panic (documented per function);
-//! everything that can depend on user data (parameter vector lengths in [`Adam::step`]) returns a
-//! [`NumError`].
+//! Shape mismatches in the products, the cell step and the vector kernels are programming errors
+//! and panic with a message naming the function and the sizes (documented per function), in
+//! release builds too: the checks are O(1) per call and guard the `unsafe` SIMD kernels, which
+//! are reachable only through these checked functions ([`Float`] is sealed). Everything that can
+//! depend on user data (parameter vector lengths in [`Adam::step`]) returns a [`NumError`].
+
+#![deny(missing_docs, unsafe_op_in_unsafe_fn)]
+#![warn(clippy::undocumented_unsafe_blocks, clippy::missing_safety_doc)]
 
 mod act;
 mod adam;
 mod cell;
 mod float;
 mod gemm;
+mod path;
 mod rows;
 mod vec;
 
@@ -32,6 +41,7 @@ pub use cell::lstm_cell;
 pub use faer::Par;
 pub use float::Float;
 pub use gemm::{gemm, View, ViewMut};
+pub use path::{kernel_path, set_kernel_path, with_kernel_path, KernelPath};
 pub use rows::gemm_rows;
 pub use vec::{all_finite, axpy, dot, scale, sum_sq};
 

@@ -7,9 +7,12 @@
 //! loads of B per k; the inner dimension in blocks of ≤ 112 so that one block of a column panel
 //! stays in the L1 cache while all rows pass over it. Every element of C is the sum over k in
 //! increasing order, one FMA per term, so a row's result does not depend on how many other rows
-//! are in the product (a batch gives the same bits as each window alone). Other types, CPUs and transposed
-//! operands go through [`crate::gemm()`] (faer).
+//! are in the product (a batch gives the same bits as each window alone). Other types, CPUs,
+//! transposed operands and [`crate::KernelPath::Fallback`] / [`crate::KernelPath::Avx2`] go
+//! through [`crate::gemm()`] (faer), which does not promise that: there a row alone and the same
+//! row inside a block can differ in the last bits.
 
+use crate::float::sealed::{Sealed, Token};
 use crate::{gemm, Float, Par, View, ViewMut};
 
 /// `C ← A·B` (`accumulate = false`) or `C ← C + A·B` (`accumulate = true`) for non-transposed
@@ -31,19 +34,33 @@ use crate::{gemm, Float, Par, View, ViewMut};
 /// assert_eq!(c, [3.0, 2.0, 7.0, 4.0]);
 /// ```
 ///
+/// The f32 kernel is chosen at run time from the CPU and [`crate::KernelPath`]; an empty
+/// product (m, n or k = 0) is handled here (k = 0: `C ← 0`, or `C` unchanged when
+/// accumulating) without reaching a kernel.
+///
 /// # Panics
-/// If the shapes are incompatible.
+/// If the shapes are incompatible (`A.cols() != B.rows()`, or `C` is not
+/// `A.rows() × B.cols()`).
 #[track_caller]
 pub fn gemm_rows<T: Float>(a: View<'_, T>, b: View<'_, T>, c: ViewMut<'_, T>, accumulate: bool) {
     let (m, k) = (a.rows(), a.cols());
     let (kb, n) = (b.rows(), b.cols());
     assert!(
         k == kb && c.rows() == m && c.cols() == n,
-        "gemm_rows: shapes A {m}x{k}, B {kb}x{n}, C {}x{}",
+        "gemm_rows: shape mismatch: A {m}x{k}, B {kb}x{n}, C {}x{} (need A m×k, B k×n, C m×n)",
         c.rows(),
         c.cols()
     );
-    T::gemm_rows_hook(a, b, c, accumulate);
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            c.fill(T::ZERO);
+        }
+        return;
+    }
+    <T as Sealed>::gemm_rows_hook(Token::new(), a, b, c, accumulate);
 }
 
 /// The portable path: [`crate::gemm()`] over faer.
@@ -52,24 +69,39 @@ pub(crate) fn rows_generic<T: Float>(a: View<'_, T>, b: View<'_, T>, c: ViewMut<
     gemm(T::ONE, a, b, beta, c, Par::Seq);
 }
 
-/// The f32 path: the AVX-512 kernel where it applies, else [`rows_generic`].
+/// The f32 path: the AVX-512 kernel where it applies (non-transposed, non-empty operands, a CPU
+/// with AVX-512F, a [`crate::KernelPath`] that allows it), else [`rows_generic`].
+///
+/// # Panics
+/// If the shapes are incompatible (checked again here because the AVX-512 kernel relies on
+/// them).
 pub(crate) fn rows_f32(a: View<'_, f32>, b: View<'_, f32>, c: ViewMut<'_, f32>, acc: bool) {
     #[cfg(target_arch = "x86_64")]
-    if !a.is_transposed() && !b.is_transposed() && x86::has_avx512() {
+    if !a.is_transposed()
+        && !b.is_transposed()
+        && crate::path::allows_avx512()
+        && crate::path::x86::has_avx512()
+    {
         let (m, k, n) = (a.rows(), a.cols(), b.cols());
-        if m == 0 || n == 0 {
+        assert!(
+            b.rows() == k && c.rows() == m && c.cols() == n,
+            "gemm_rows (f32 kernel): shape mismatch"
+        );
+        if m > 0 && k > 0 && n > 0 {
+            let (lda, ldb, ldc) = (a.stride(), b.stride(), c.stride());
+            let (pa, pb) = (a.data().as_ptr(), b.data().as_ptr());
+            let pc = c.into_data().as_mut_ptr();
+            // SAFETY: AVX-512F is available (detected above). m, k, n ≥ 1 (checked just
+            // above). The views are not transposed, so their stored shapes are the shapes
+            // used, which agree (asserted above): A m × k, B k × n, C m × n. Every view holds
+            // at least (rows − 1)·stride + cols elements from its pointer on, with
+            // stride ≥ cols (the invariant of `View::with_stride` / `ViewMut::with_stride`,
+            // whose fields are private to `gemm.rs` and never changed after construction),
+            // which is what `gemm_rows_avx512` requires. C is borrowed mutably and A, B
+            // shared for the whole call, so C overlaps neither.
+            unsafe { x86::gemm_rows_avx512(m, k, n, pa, lda, pb, ldb, pc, ldc, acc) };
             return;
         }
-        let (lda, ldb, ldc) = (a.stride(), b.stride(), c.stride());
-        let (pa, pb) = (a.data().as_ptr(), b.data().as_ptr());
-        let pc = c.into_data().as_mut_ptr();
-        // SAFETY: AVX-512F is available (checked above). The views were checked on
-        // construction: A holds m rows of k elements `lda` apart, B k rows of n elements `ldb`
-        // apart, C m rows of n elements `ldc` apart; the kernel touches exactly those elements
-        // (columns beyond n are masked). C is borrowed mutably, A and B shared, so they do not
-        // overlap.
-        unsafe { x86::gemm_rows_avx512(m, k, n, pa, lda, pb, ldb, pc, ldc, acc) };
-        return;
     }
     rows_generic(a, b, c, acc);
 }
@@ -80,10 +112,6 @@ pub(crate) fn rows_f32(a: View<'_, f32>, b: View<'_, f32>, c: ViewMut<'_, f32>, 
 mod x86 {
     use std::arch::x86_64::*;
 
-    pub(super) fn has_avx512() -> bool {
-        std::is_x86_feature_detected!("avx512f")
-    }
-
     /// Vectors of 16 lanes per tile row.
     const NV: usize = 5;
     /// Rows per tile.
@@ -93,8 +121,8 @@ mod x86 {
     ///
     /// # Safety
     /// AVX-512F; `pa` points at R rows of k elements `lda` apart, `pb` at k rows of
-    /// 16·(V−1) + popcount(last) elements `ldb` apart, `pc` at R rows of as many elements `ldc`
-    /// apart.
+    /// w = 16·(V−1) + popcount(last) elements `ldb` apart, `pc` at R rows of w elements `ldc`
+    /// apart (all readable; C writable and overlapping neither A nor B); `last` ≠ 0.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     unsafe fn tile<const R: usize, const V: usize>(
@@ -109,10 +137,14 @@ mod x86 {
         acc: bool,
     ) {
         let mask = |v: usize| if v + 1 == V { last } else { 0xffff };
-        let mut s = [[_mm512_setzero_ps(); V]; R];
-        // SAFETY (whole block): every pointer offset stays inside the rows described above;
-        // lanes beyond the last column are masked off (not accessed).
+        // SAFETY: the CPU supports AVX-512F (contract), which the intrinsics need. r < R,
+        // l < k and v < V, so every pointer formed (pc + r·ldc + 16v, pb + l·ldb + 16v,
+        // pa + r·lda + l) points at an element of the rows described in the contract
+        // (16v < w because `last` ≠ 0); the lanes a masked load or store touches lie inside
+        // its row (`mask(v)` has only the lanes < w − 16v set); masked-off lanes are not
+        // accessed.
         unsafe {
+            let mut s = [[_mm512_setzero_ps(); V]; R];
             if acc {
                 for (r, sr) in s.iter_mut().enumerate() {
                     for (v, sv) in sr.iter_mut().enumerate() {
@@ -145,7 +177,8 @@ mod x86 {
     /// of [`MR`] rows, then the row tail.
     ///
     /// # Safety
-    /// As [`gemm_rows_avx512`], for the columns of this panel.
+    /// As [`gemm_rows_avx512`] (m, k ≥ 1), for the w = 16·(V−1) + popcount(last) columns of
+    /// this panel (`pb`, `pc` at its first column); `last` ≠ 0.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     unsafe fn panel<const V: usize>(
@@ -161,20 +194,23 @@ mod x86 {
         acc: bool,
     ) {
         let mut i = 0;
-        // SAFETY: row offsets i < m; each tile touches rows i..i + R ≤ m.
+        // SAFETY: each tile gets rows i..i + R ≤ m of A and C (pointers formed only for
+        // i < m, so they point at an element of row i) and all k rows of this panel of B,
+        // which is the contract of `tile`.
         unsafe {
             while i + MR <= m {
                 let (a, c) = (pa.add(i * lda), pc.add(i * ldc));
                 tile::<MR, V>(k, a, lda, pb, ldb, c, ldc, last, acc);
                 i += MR;
             }
-            let (a, c) = (pa.add(i * lda), pc.add(i * ldc));
-            match m - i {
-                0 => {}
-                1 => tile::<1, V>(k, a, lda, pb, ldb, c, ldc, last, acc),
-                2 => tile::<2, V>(k, a, lda, pb, ldb, c, ldc, last, acc),
-                3 => tile::<3, V>(k, a, lda, pb, ldb, c, ldc, last, acc),
-                _ => tile::<4, V>(k, a, lda, pb, ldb, c, ldc, last, acc),
+            if i < m {
+                let (a, c) = (pa.add(i * lda), pc.add(i * ldc));
+                match m - i {
+                    1 => tile::<1, V>(k, a, lda, pb, ldb, c, ldc, last, acc),
+                    2 => tile::<2, V>(k, a, lda, pb, ldb, c, ldc, last, acc),
+                    3 => tile::<3, V>(k, a, lda, pb, ldb, c, ldc, last, acc),
+                    _ => tile::<4, V>(k, a, lda, pb, ldb, c, ldc, last, acc),
+                }
             }
         }
     }
@@ -190,8 +226,9 @@ mod x86 {
     /// FMA per term), column panels of 80, tiles of 5 rows.
     ///
     /// # Safety
-    /// AVX-512F; the pointers and strides describe valid, non-overlapping (C) matrices of
-    /// those shapes; m, n ≥ 1.
+    /// AVX-512F; m, k, n ≥ 1; `pa` points at m rows of k readable elements `lda` apart, `pb`
+    /// at k rows of n readable elements `ldb` apart, `pc` at m rows of n writable elements
+    /// `ldc` apart, and C overlaps neither A nor B.
     #[target_feature(enable = "avx512f")]
     #[allow(clippy::too_many_arguments)]
     pub(super) unsafe fn gemm_rows_avx512(
@@ -206,16 +243,20 @@ mod x86 {
         ldc: usize,
         acc: bool,
     ) {
-        let blocks = k.div_ceil(KC_MAX).max(1);
+        debug_assert!(m >= 1 && k >= 1 && n >= 1);
+        let blocks = k.div_ceil(KC_MAX);
         let kc = k.div_ceil(blocks);
         let mut l0 = 0;
-        let mut first = true;
-        // SAFETY: inner offsets l0 < k (or k = 0: one pass storing 0 or C), column offsets
-        // j < n; each panel touches columns j..min(j + 80, n) and inner indices l0..l0 + kl.
+        // SAFETY: l0 < k inside the loop and the column offsets j < n, so every pointer
+        // formed (pa + l0, pb + l0·ldb (+ j), pc + j) points at an element of row 0 of A,
+        // row l0 of B, row 0 of C. Each panel gets all m rows, the inner indices
+        // l0..l0 + kl ≤ k and the columns j..j + w ≤ n (w = 80 for full panels, else
+        // `left` = n − j with `last` the mask of its final 1..16 columns, never 0): the
+        // contract of `panel`.
         unsafe {
-            while first || l0 < k {
+            while l0 < k {
                 let kl = kc.min(k - l0);
-                let acc_b = acc || !first;
+                let acc_b = acc || l0 > 0;
                 let (a, b) = (pa.add(l0), pb.add(l0 * ldb));
                 let mut j = 0;
                 while j + 16 * NV <= n {
@@ -240,7 +281,6 @@ mod x86 {
                     }
                 }
                 l0 += kl;
-                first = false;
             }
         }
     }
@@ -249,6 +289,7 @@ mod x86 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::{with_kernel_path, KernelPath};
 
     fn fill(n: usize, seed: u64) -> Vec<f32> {
         let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(3);
@@ -263,10 +304,17 @@ mod tests {
     }
 
     /// Every row count of the 5-row tiles and every column tail of the 80-column panels, with
-    /// strided operands, against a sequential f64 sum; the result of a row is independent of
+    /// strided operands, against a sequential f64 sum (the AVX-512 kernel where the CPU has it,
+    /// and faer's product); the result of a row is independent of
     /// the other rows (a row block gives bit-identical rows).
     #[test]
     fn matches_a_naive_product_for_all_tails_and_strides() {
+        for path in [KernelPath::Auto, KernelPath::Fallback] {
+            with_kernel_path(path, all_tails_and_strides);
+        }
+    }
+
+    fn all_tails_and_strides() {
         for &(m, k, n) in &[
             (1, 9, 800),
             (6, 250, 96),
@@ -307,7 +355,11 @@ mod tests {
                         );
                     }
                 }
-                // Row 0 alone gives the same bits as row 0 inside the block.
+                // AVX-512 kernel: row 0 alone gives the same bits as row 0 inside the block
+                // (faer's product does not promise this).
+                if crate::kernel_path() != "avx512" {
+                    continue;
+                }
                 let mut c1 = c0[..ldc].to_vec();
                 gemm_rows(
                     View::with_stride(&a, 1, k, lda),
@@ -344,7 +396,7 @@ mod tests {
     }
 
     #[test]
-    #[should_panic(expected = "gemm_rows: shapes")]
+    #[should_panic(expected = "gemm_rows: shape mismatch")]
     fn shape_mismatch_panics() {
         let a = [0.0f32; 6];
         let mut c = [0.0f32; 4];
