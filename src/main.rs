@@ -1,6 +1,10 @@
 //! `pcm`: adaptive position control of pneumatic continuum manipulators by MAML
 //! meta-reinforcement learning. One module per subcommand under `cmd/`; all logic lives in the
 //! library crates under `crates/`.
+//!
+//! Exit status: 0, 1 on an error, and 128 + the first signal's number (130 SIGINT, 143 SIGTERM,
+//! 129 SIGHUP) when a command was stopped by one (`pcm-signal`), after it has stopped, vented
+//! the arm and finished its log.
 
 #![forbid(unsafe_code)]
 
@@ -51,6 +55,19 @@ fn main() -> std::process::ExitCode {
         Command::Inspect(a) => cmd::inspect::run(a),
         Command::Demo(a) => cmd::demo::run(a),
     };
+    // Stopped by SIGINT/SIGTERM/SIGHUP: the command has stopped, vented and finished its log;
+    // exit with 128 + the first signal's number, whether it returned Ok or Err.
+    if let Some(status) = pcm_signal::exit_status() {
+        if let Err(e) = &result {
+            eprintln!("error: {e:#}");
+        }
+        let sig = pcm_signal::first_signal().unwrap_or_default();
+        eprintln!(
+            "stopped by {} (exit status {status})",
+            pcm_signal::signal_name(sig)
+        );
+        return std::process::ExitCode::from(u8::try_from(status).unwrap_or(1));
+    }
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -1,7 +1,7 @@
 //! End-to-end tests of `pcm run-hw` against `pcm run-hw emulate`, over a real pseudo-terminal
 //! and loopback UDP: check, babble (a training set for `pcm train-dynamics`), control with a
 //! policy file, a fault
-//! through the binary, and Ctrl-C. The emulator's record of every set-point frame it received is
+//! through the binary, and stop signals (Ctrl-C, SIGTERM, SIGHUP, one or two). The emulator's record of every set-point frame it received is
 //! checked independently: nothing outside [min, max], no change beyond the slew limit (the safe
 //! frame excepted).
 
@@ -258,6 +258,10 @@ fn check_babble_and_control_against_the_emulator() {
             .unwrap()
             .current_dir(d)
             .args(["train-dynamics", "--data", data, "--out", model])
+            // The emulator's 20 ms loop shares two cores with the rest of the suite: a late
+            // cycle is the machine's, not the log reader's, and pcm-data's tests check the
+            // uniformity rule itself. Only a pause beyond 20 periods fails here.
+            .args(["--max-dt-deviation", "20"])
             .args([
                 "--epochs",
                 "1",
@@ -294,9 +298,19 @@ fn check_babble_and_control_against_the_emulator() {
         hidden: vec![8],
         act_dim: 6,
     };
-    let pol = pcm_maml::GaussianMlp::<f32>::init(arch.clone(), -1.0, 5).unwrap();
+    // Its output bias is +0.3 (+30 kPa a step): a fresh policy observing zero pressures would
+    // command nothing, and the limit checks below would check nothing.
+    let mut pol = pcm_maml::GaussianMlp::<f32>::init(arch.clone(), -1.0, 5).unwrap();
+    for (name, off, shape) in pol.blocks() {
+        if name == "layers.1.bias" {
+            let n: usize = shape.iter().product();
+            pol.params_mut()[off..off + n].fill(0.3);
+        }
+    }
     let meta = pcm_maml::checkpoint::PolicyMeta::new(arch, 0, 5, serde_json::Value::Null);
     pcm_maml::checkpoint::save(&d.join("policy"), &pol, &meta).unwrap();
+    wait_for_vented(&emu.record); // the babbling run has ended and its frames are all recorded
+    let before_control = check_record(&emu.record).len();
     let out = run_hw(
         d,
         &cfg,
@@ -318,6 +332,15 @@ fn check_babble_and_control_against_the_emulator() {
         .unwrap()
         .is_finite());
     assert!(v["stopped"].is_null());
+    // The episode pressurised every muscle (so the limit and slew checks saw real commands).
+    wait_for_vented(&emu.record);
+    let control_frames = check_record(&emu.record);
+    assert!(
+        control_frames[before_control..]
+            .iter()
+            .any(|f| f.iter().all(|&c| c > 0)),
+        "the control episode never pressurised the arm"
+    );
 
     // Fine-tuning on the (emulated) arm: trajectories one after another, one update.
     let out = run_hw(
@@ -449,7 +472,7 @@ fn ctrl_c_vents_and_is_logged() {
         );
         std::thread::sleep(Duration::from_millis(20));
     };
-    assert!(!code.success());
+    assert_eq!(code.code(), Some(130), "128 + SIGINT");
     let reasons = safety_reasons(&d.join("b.mcap"));
     assert!(
         reasons
@@ -499,4 +522,247 @@ fn bad_config_missing_port_and_bad_flags_are_clear_errors() {
         &["emulate", "--drift-mm-per-s", "NaN", "--duration-s", "1"],
     );
     assert!(err.contains("drift-mm-per-s"), "{err}");
+}
+
+// ---- Stop signals during an episode (SIGINT, SIGTERM, SIGHUP; pcm-signal) ----
+
+/// The safe frame of [`write_config`] (its `limits.safe_kpa` are the defaults, all 0).
+const SAFE: [u16; 6] = [0; 6];
+
+/// Reply delay of the emulated module in these tests (ms): a slow module, so that venting and
+/// verifying (two transactions, twice: after the fault and on close) takes well over the 30 ms
+/// between two signals.
+const SLOW_MODULE_MS: &str = "40";
+
+/// [`write_config`] for a slow module ([`SLOW_MODULE_MS`]) with its own watchdog off: nothing
+/// but pcm can vent the arm.
+fn write_config_without_module_watchdog(dir: &Path) -> PathBuf {
+    let path = write_config(dir);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let changed = text
+        .replace(
+            "[module_watchdog]\n",
+            "[module_watchdog]\nenabled = false\n",
+        )
+        .replace("request_timeout_ms = 30\n", "request_timeout_ms = 250\n");
+    assert_eq!(changed.len(), text.len() + "enabled = false\n".len() + 1);
+    std::fs::write(&path, changed).unwrap();
+    path
+}
+
+/// The emulator's record once it stopped growing (the emulator writes it every 20 ms).
+fn settled_record(record: &Path) -> Vec<[u16; 6]> {
+    let start = Instant::now();
+    let mut last = usize::MAX;
+    loop {
+        let n = std::fs::read_to_string(record).map_or(0, |t| t.len());
+        if n == last || start.elapsed() > Duration::from_secs(10) {
+            return check_record(record);
+        }
+        last = n;
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// What [`interrupt_control`] saw.
+struct Stopped {
+    status: std::process::ExitStatus,
+    stderr: String,
+    frames: Vec<[u16; 6]>,
+    reasons: Vec<(String, String)>,
+}
+
+/// Run `pcm run-hw control` (many episodes, so it is still running when signalled) against an
+/// emulator without a module watchdog; once the module has received a non-zero set-point frame,
+/// send `signals` (`kill -s NAME`), 30 ms apart, and collect how it ended. Every wait has a
+/// deadline; the process is killed (and the test fails) past it.
+fn interrupt_control(signals: &[&str]) -> Stopped {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg = write_config_without_module_watchdog(d);
+    let emu = start_emulator(d, &cfg, &["--delay-ms", SLOW_MODULE_MS]);
+    let arch = pcm_maml::Arch {
+        obs_dim: 6,
+        hidden: vec![8],
+        act_dim: 6,
+    };
+    // Mean action +0.3 on every channel whatever it observes: +30 kPa a step (Δu_max 100 kPa),
+    // so every episode pressurises the arm from its first step.
+    let mut pol = pcm_maml::GaussianMlp::<f32>::init(arch.clone(), -1.0, 5).unwrap();
+    for (name, off, shape) in pol.blocks() {
+        let n: usize = shape.iter().product();
+        let v = match name.as_str() {
+            "layers.1.weight" => 0.0,
+            "layers.1.bias" => 0.3,
+            _ => continue,
+        };
+        pol.params_mut()[off..off + n].fill(v);
+    }
+    let meta = pcm_maml::checkpoint::PolicyMeta::new(arch, 0, 5, serde_json::Value::Null);
+    pcm_maml::checkpoint::save(&d.join("policy"), &pol, &meta).unwrap();
+    let err_path = d.join("control.stderr");
+    let mut child = std::process::Command::new(pcm_bin())
+        .current_dir(d)
+        .args([
+            "run-hw", "control", "--policy", "policy", "--target", "0,80,740",
+        ])
+        .args(["--episodes", "100000", "--log", "c.mcap", "--config"])
+        .arg(&cfg)
+        .args(["--port", &emu.pty])
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&err_path).unwrap())
+        .spawn()
+        .unwrap();
+    // Kills the child on every early return (a failed assertion included).
+    struct KillOnDrop<'a>(&'a mut Child);
+    impl Drop for KillOnDrop<'_> {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let guard = KillOnDrop(&mut child);
+    let pid = guard.0.id().to_string();
+
+    // An active episode: the module has been sent pressure (not only vent frames).
+    let start = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(&emu.record).unwrap_or_default();
+        if text
+            .lines()
+            .any(|l| l.contains("\"registers\"") && !l.contains("[0,0,0,0,0,0]"))
+        {
+            break;
+        }
+        if let Some(s) = guard.0.try_wait().unwrap() {
+            panic!(
+                "control ended ({s}) before pressurising: {}",
+                std::fs::read_to_string(&err_path).unwrap_or_default()
+            );
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "no non-zero set-point frame within 30 s; record tail {:?}; stderr:\n{}",
+            text.lines().rev().take(3).collect::<Vec<_>>(),
+            std::fs::read_to_string(&err_path).unwrap_or_default()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for (i, sig) in signals.iter().enumerate() {
+        if i > 0 {
+            std::thread::sleep(Duration::from_millis(30));
+        }
+        // Not reaped yet, so the pid is still this process's (a zombie at worst).
+        let ok = std::process::Command::new("kill")
+            .args(["-s", sig, &pid])
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "kill -s {sig} {pid}");
+    }
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = guard.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "control did not stop within 20 s of {signals:?}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    drop(guard);
+    let stderr = std::fs::read_to_string(&err_path).unwrap();
+    let frames = settled_record(&emu.record);
+    let reasons = safety_reasons(&d.join("c.mcap"));
+    Stopped {
+        status,
+        stderr,
+        frames,
+        reasons,
+    }
+}
+
+/// The safety invariants after a stop by signal: the last frame the module received is the
+/// safe one, the log records the interrupt and, after it, the vent verified by read-back (and
+/// no unverified one), stderr names the first signal, and the exit status is 128 + its number.
+fn assert_vented_and_verified(s: &Stopped, first: &str, code: i32) {
+    assert!(
+        s.frames.iter().any(|f| *f != SAFE),
+        "never pressurised: {:?}",
+        s.frames
+    );
+    assert_eq!(
+        *s.frames.last().unwrap(),
+        SAFE,
+        "last frame the module received is not the safe one; stderr:\n{}",
+        s.stderr
+    );
+    let at = s
+        .reasons
+        .iter()
+        .position(|(k, r)| k == "fault" && r.starts_with("interrupted"))
+        .unwrap_or_else(|| panic!("no interrupt fault logged: {:?}", s.reasons));
+    assert!(
+        s.reasons[at..]
+            .iter()
+            .any(|(_, r)| r.contains("verified by read-back")),
+        "no verified vent after the interrupt: {:?}",
+        s.reasons
+    );
+    assert!(
+        !s.reasons.iter().any(|(_, r)| r.contains("NOT verified")),
+        "{:?}",
+        s.reasons
+    );
+    assert!(
+        s.stderr
+            .contains(&format!("stopped by {first} (exit status {code})")),
+        "{}",
+        s.stderr
+    );
+    assert_eq!(s.status.code(), Some(code), "stderr:\n{}", s.stderr);
+}
+
+/// Two signals 30 ms apart during an episode: every run vents, verifies and exits with 128 + the
+/// first; and the second signal is deferred while the arm is vented, not obeyed. Whether it lands
+/// in that window (the vent takes ≥ 4 slow transactions, ≥ 160 ms) depends on the scheduler, so
+/// a run where it came after the exit is repeated (up to 3 runs), its invariants checked too.
+fn assert_the_second_signal_waits_for_the_vent(signals: [&str; 2], first: &str, code: i32) {
+    let second = format!("SIG{}", signals[1]);
+    for run in 1..=3 {
+        let s = interrupt_control(&signals);
+        assert_vented_and_verified(&s, first, code);
+        if s.stderr
+            .contains(&format!("{second} again: the arm is being vented first"))
+        {
+            return;
+        }
+        eprintln!(
+            "run {run}: {second} arrived after pcm had exited; again\n{}",
+            s.stderr
+        );
+    }
+    panic!("in 3 runs, {second} never arrived while the arm was being vented");
+}
+
+#[test]
+fn two_sigints_during_an_episode_vent_verify_and_exit_130() {
+    assert_the_second_signal_waits_for_the_vent(["INT", "INT"], "SIGINT", 130);
+}
+
+#[test]
+fn two_sigterms_during_an_episode_vent_verify_and_exit_143() {
+    assert_the_second_signal_waits_for_the_vent(["TERM", "TERM"], "SIGTERM", 143);
+}
+
+#[test]
+fn sigint_then_sigterm_during_an_episode_vent_verify_and_exit_130() {
+    assert_the_second_signal_waits_for_the_vent(["INT", "TERM"], "SIGINT", 130);
+}
+
+#[test]
+fn a_sighup_during_an_episode_vents_verifies_and_exits_129() {
+    let s = interrupt_control(&["HUP"]);
+    assert_vented_and_verified(&s, "SIGHUP", 129);
 }

@@ -86,7 +86,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_metadata("config", toml::to_string(&file).unwrap_or_default());
     let mut log = Logger::create(&log_path, opts)
         .with_context(|| format!("cannot create log {}", log_path.display()))?;
-    let stop = pcm_log::ctrlc_flag()?;
+    let stop = pcm_signal::install()?;
     let bar = crate::progress::bar(file.babble.samples as u64, "babbling");
     let mut log_err = None;
     let ds = babble::babble(&mut twin, &file.babble, file.seed, |s| {

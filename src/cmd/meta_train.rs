@@ -78,7 +78,7 @@ pub fn train_with_progress<B: pcm_core::BatchDynamics>(
         );
     let mut log = pcm_log::Logger::create(&log_path, opts)
         .with_context(|| format!("cannot create {}", log_path.display()))?;
-    let stop = pcm_log::ctrlc_flag().ok();
+    let stop = pcm_signal::install().ok();
     let total = trainer.config().iterations as u64;
     let bar = if quiet {
         indicatif::ProgressBar::hidden()

@@ -58,7 +58,19 @@ enum Command {
 }
 
 /// Run the subcommand.
+///
+/// Every subcommand but `emulate` opens the device: the signal handler is installed first, and
+/// an exit hold is kept until the subcommand has returned (its device closed or dropped, so
+/// vented and verified): the first SIGINT/SIGTERM/SIGHUP stops the loop, and no later one can
+/// end the process before the vent. `main` then exits with 128 + the first signal's number.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let _hold = match &args.command {
+        Command::Emulate(_) => None,
+        _ => {
+            pcm_signal::install()?;
+            Some(pcm_signal::hold_exit())
+        }
+    };
     match args.command {
         Command::Check(a) => session::check(a),
         Command::Vent(a) => session::vent(a),

@@ -1,6 +1,7 @@
 //! Process-wide stop signals every device checks each cycle: a panic anywhere in the process
-//! (through [`install_panic_hook`]) and an interrupt flag (Ctrl-C, e.g.
-//! `pcm_log::ctrlc_flag()`), either of which sends an armed device to its safe state.
+//! (through [`install_panic_hook`]) and an interrupt flag
+//! ([`crate::device::Device::set_interrupt_flag`]; the binary's is `pcm_signal::install()`, set
+//! by SIGINT, SIGTERM or SIGHUP), either of which sends an armed device to its safe state.
 //!
 //! A panic in the thread that owns the device also unwinds through the device's `Drop`, which
 //! vents; the hook covers panics in other threads.

@@ -46,7 +46,7 @@ pub enum FaultKind {
     Exception,
     /// The set-point registers read back differ from what was written.
     Readback,
-    /// Ctrl-C, SIGTERM or an explicit stop.
+    /// Ctrl-C, SIGTERM, SIGHUP or an explicit stop.
     Interrupted,
     /// A panic somewhere in the process.
     Panic,

@@ -13,7 +13,7 @@
 //! // zstd, no compression threads, flush ≥ every 1 s; `LoggerOptions::realtime()` for 1 kHz loops.
 //! let opts = LoggerOptions::default().with_metadata("command", "babble").with_metadata("seed", "7");
 //! let mut log = Logger::create("run.mcap", opts)?;
-//! let stop = pcm_log::ctrlc_flag()?; // Ctrl-C sets it; a second Ctrl-C exits at once
+//! let stop = std::sync::atomic::AtomicBool::new(false); // the binary's: `pcm_signal::install()?`
 //!
 //! let t = secs_to_ns(0.1); // simulated time; or `log.now_ns()` for wall time
 //! log.target(t, &TargetMsg::new([0.0, 80.0, 740.0]))?;
@@ -63,7 +63,6 @@
 pub mod channels;
 pub mod export;
 pub mod float;
-pub mod interrupt;
 pub mod reader;
 mod wire;
 pub mod writer;
@@ -72,7 +71,6 @@ pub use channels::{
     ChannelId, CommandMsg, Direction, EpisodeMsg, LogMessage, MetricsMsg, PositionMsg,
     PositionSource, PressureMsg, RawFrameMsg, SafetyKind, SafetyMsg, TargetMsg,
 };
-pub use interrupt::ctrlc_flag;
 pub use reader::{
     ChannelSummary, FileStatus, LogFile, LogSummary, ReadError, ReadOptions, RecordedMessage,
 };

@@ -51,12 +51,6 @@ pub enum LogError {
         /// The log file.
         path: PathBuf,
     },
-    /// The Ctrl-C handler could not be installed.
-    #[error("cannot install the Ctrl-C handler: {reason}")]
-    Interrupt {
-        /// Why.
-        reason: String,
-    },
     /// An invalid option.
     #[error("invalid logger option {field} = {value}: {expected}")]
     Option {

@@ -113,7 +113,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         LoggerOptions::realtime().with_metadata("command", "run-hw emulate"),
     )
     .with_context(|| format!("cannot create the log {}", path.display()))?;
-    let stop = pcm_log::ctrlc_flag()?;
+    let stop = pcm_signal::install()?;
     let emu = Emulator::start(&cfg, twin, args.seed, target)?;
     let mut record = match &args.record {
         Some(p) => Some(std::io::BufWriter::new(

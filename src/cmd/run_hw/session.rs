@@ -35,7 +35,9 @@ pub fn log_path(common: &Common, name: &str) -> PathBuf {
         .unwrap_or_else(|| PathBuf::from(format!("run-hw-{name}.mcap")))
 }
 
-/// Open the device with its MCAP log, Ctrl-C flag and panic hook installed.
+/// Open the device with its MCAP log, the stop flag of SIGINT/SIGTERM/SIGHUP
+/// ([`pcm_signal::install`]) and the panic hook installed. The caller holds
+/// [`pcm_signal::hold_exit`] for as long as the device lives ([`super::run`] does).
 pub fn open(common: &Common, name: &str) -> anyhow::Result<(HwConfig, Device, PathBuf)> {
     let cfg = load_config(common)?;
     let path = log_path(common, name);
@@ -49,15 +51,19 @@ pub fn open(common: &Common, name: &str) -> anyhow::Result<(HwConfig, Device, Pa
     .with_context(|| format!("cannot create the log {}", path.display()))?;
     pcm_hw::stop::install_panic_hook();
     let mut dev = Device::open(&cfg, Some(log))?;
-    dev.set_interrupt_flag(pcm_log::ctrlc_flag()?);
+    dev.set_interrupt_flag(pcm_signal::install()?);
     Ok((cfg, dev, path))
 }
 
-/// Configure and arm, waiting up to `wait` for the first healthy tracker frames.
+/// Configure and arm, waiting up to `wait` for the first healthy tracker frames. Never arms
+/// after a stop signal: the device stays vented and this fails.
 pub fn configure_and_arm(dev: &mut Device, wait: Duration) -> anyhow::Result<()> {
     dev.configure().context("configuring the device")?;
     let start = Instant::now();
     loop {
+        if pcm_signal::stop_requested() {
+            bail!("interrupted before arming; the arm stays vented");
+        }
         match dev.arm() {
             Ok(()) => return Ok(()),
             Err(e) if start.elapsed() < wait => {
