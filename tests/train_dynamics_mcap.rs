@@ -2,6 +2,8 @@
 //! training set as it is, and gives the same dataset as the CSV of the same run.
 
 use assert_cmd::Command;
+use pcm_data::mcap::{is_mcap, read, McapOptions};
+use pcm_data::Dataset;
 use std::path::Path;
 
 fn pcm(dir: &Path) -> Command {
@@ -178,4 +180,73 @@ fn bad_and_cut_off_logs_are_clear_errors_or_warnings() {
     let windows =
         v["train"]["windows"].as_u64().unwrap() + v["validation"]["windows"].as_u64().unwrap();
     assert!(windows > 1000 && windows < 8000 - 4, "{windows}");
+}
+
+fn ulps(a: f64, b: f64) -> u64 {
+    (a.to_bits() as i64).abs_diff(b.to_bits() as i64)
+}
+
+#[test]
+fn babble_log_gives_the_babble_csv_row_for_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    pcm(d)
+        .args([
+            "babble",
+            "--samples",
+            "300",
+            "--seed",
+            "11",
+            "--out",
+            "b.csv",
+            "--json",
+        ])
+        .assert()
+        .success();
+    let (csv, mcap) = (d.join("b.csv"), d.join("b.mcap"));
+    // Held to the twin's dt (the default 0.1 s) and a surrogate window.
+    let options = McapOptions::default()
+        .with_min_rows(pcm_surrogate::MIN_ROWS)
+        .with_dt(pcm_twin::TwinConfig::default().dt_s);
+    let read = read(&mcap, &options).unwrap();
+    assert!(read.notices().is_empty(), "{:?}", read.notices());
+    assert_eq!((read.commands, read.positions), (300, 300));
+    let ds = &read.dataset;
+    // Written with the CSV's fixed decimals, the MCAP dataset is the CSV, byte for byte.
+    let mut text = Vec::new();
+    ds.write_to(&mut text).unwrap();
+    assert_eq!(
+        String::from_utf8(text).unwrap(),
+        std::fs::read_to_string(&csv).unwrap()
+    );
+    // In full precision it is the babbling itself (JSON round trip: ≤ 1 ulp).
+    let mut twin = pcm_twin::Twin::new(Default::default()).unwrap();
+    let cfg = pcm_twin::babble::BabbleConfig {
+        samples: 300,
+        ..Default::default()
+    };
+    let truth = pcm_twin::babble::babble(&mut twin, &cfg, 11, |_| {}).unwrap();
+    assert_eq!(ds.len(), truth.len());
+    for k in 0..ds.len() {
+        assert!(ulps(ds.t[k], truth.t[k]) <= 1, "row {k}");
+        for (a, b) in ds.u[k].iter().zip(&truth.u[k]) {
+            assert!(ulps(*a, *b) <= 1, "row {k}: u {a} vs {b}");
+        }
+        for (a, b) in ds.x[k].iter().zip(&truth.x[k]) {
+            assert!(ulps(*a, *b) <= 1, "row {k}: x {a} vs {b}");
+        }
+    }
+    // And the CSV reader agrees with it within the CSV's rounding.
+    let from_csv = Dataset::read_csv(&csv).unwrap();
+    assert_eq!(from_csv.len(), ds.len());
+    for k in 0..ds.len() {
+        assert!((from_csv.t[k] - ds.t[k]).abs() <= 5e-5);
+        for i in 0..6 {
+            assert!((from_csv.u[k][i] - ds.u[k][i]).abs() <= 5e-4 + 1e-9);
+        }
+        for a in 0..3 {
+            assert!((from_csv.x[k][a] - ds.x[k][a]).abs() <= 5e-5 + 1e-9);
+        }
+    }
+    assert!(is_mcap(&mcap) && !is_mcap(&csv));
 }

@@ -30,6 +30,16 @@ pub struct Args {
     /// the safety filter, paired with the latest /pcm/position logged at or before it).
     #[arg(long, value_name = "FILE.csv|FILE.mcap")]
     pub data: PathBuf,
+    /// For an MCAP log: largest relative deviation of an interval between commands from the
+    /// log's median interval (a pause, or a late cycle of the loop that recorded it, would put
+    /// windows across a gap) [default: 0.5; `inf` switches the check off].
+    #[arg(long, value_name = "D")]
+    pub max_dt_deviation: Option<f64>,
+    /// For an MCAP log: oldest a row's position may be, in s, counted from the first command
+    /// that moved the arm after it (a stale tracker) [default: three median intervals; `inf`
+    /// switches the check off].
+    #[arg(long, value_name = "S")]
+    pub max_position_age_s: Option<f64>,
     /// Output model directory (surrogate.safetensors + surrogate.json); created if missing.
     #[arg(
         long,
@@ -115,7 +125,7 @@ struct EvalSummary<'a> {
 /// Run `pcm train-dynamics`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let file: TrainFile = config::load_or_default(args.config.as_deref())?;
-    let ds = read_data(&args.data)?;
+    let ds = read_data(&args)?;
     if let Some(dir) = &args.eval {
         return run_eval(&args, dir, &ds, &file.eval);
     }
@@ -165,7 +175,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_metadata("config", serde_json::to_string(&cfg).unwrap_or_default());
     let mut log = Logger::create(&log_path, opts)
         .with_context(|| format!("cannot create log {}", log_path.display()))?;
-    let stop = pcm_log::ctrlc_flag()?;
+    let stop = pcm_signal::install()?;
 
     let bar = crate::progress::bar(cfg.epochs as u64, "training");
     let mut log_err = None;
@@ -294,12 +304,23 @@ fn resolve_config(
 
 /// The dataset in `path`: an MCAP log (by extension `.mcap` or by its magic bytes) through
 /// [`pcm_data::mcap`], printing its warnings on stderr; anything else as CSV.
-fn read_data(path: &Path) -> anyhow::Result<Dataset> {
+fn read_data(args: &Args) -> anyhow::Result<Dataset> {
+    let path = args.data.as_path();
     let mcap_ext = path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("mcap"));
     if mcap_ext || pcm_data::mcap::is_mcap(path) {
-        let read = pcm_data::mcap::read(path)?;
+        // One surrogate window at least. dt is the median interval between the log's commands:
+        // training takes its dt from the data, so there is no other dt to hold the log to.
+        let mut options =
+            pcm_data::mcap::McapOptions::default().with_min_rows(pcm_surrogate::MIN_ROWS);
+        if let Some(d) = args.max_dt_deviation {
+            options.max_dt_deviation = d;
+        }
+        if let Some(a) = args.max_position_age_s {
+            options.max_position_age_s = Some(a);
+        }
+        let read = pcm_data::mcap::read(path, &options)?;
         eprintln!("{}", read.summary());
         for line in read.notices() {
             eprintln!("{line}");
