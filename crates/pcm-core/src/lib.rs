@@ -62,9 +62,27 @@ pub enum DynamicsError {
         /// The batch size.
         len: usize,
     },
-    /// The backend (e.g. hardware) failed.
+    /// The backend (e.g. hardware) failed. The backend's own typed error is kept as the source:
+    /// a caller that must tell its cases apart gets it back with [`DynamicsError::backend`]
+    /// (e.g. `pcm_hw::device::StepError`: vented after a fault, not armed, no tracker frame).
     #[error("{0}")]
-    Backend(String),
+    Backend(#[source] Box<dyn std::error::Error + Send + Sync + 'static>),
+}
+
+impl DynamicsError {
+    /// Wrap a backend's typed error.
+    pub fn from_backend(e: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Self::Backend(Box::new(e))
+    }
+
+    /// The backend's error as its concrete type `E`, if this is a [`DynamicsError::Backend`]
+    /// holding an `E`.
+    pub fn backend<E: std::error::Error + 'static>(&self) -> Option<&E> {
+        match self {
+            Self::Backend(b) => b.downcast_ref::<E>(),
+            _ => None,
+        }
+    }
 }
 
 /// A model or a device that turns pressure commands into tip positions, one control period at a

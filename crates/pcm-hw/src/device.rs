@@ -63,6 +63,26 @@ pub enum DeviceError {
     Log(#[from] pcm_log::LogError),
 }
 
+/// Why a [`Dynamics`] call on the device failed: the typed source of the
+/// [`DynamicsError::Backend`] it returns, so a caller (the environment, fine-tuning) can tell
+/// "vented after a fault" from "no tracker frame" with [`DynamicsError::backend`].
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum StepError {
+    /// The device was not armed (and no fault latched): nothing was written.
+    #[error("hardware not armed")]
+    NotArmed,
+    /// The device is in the safe state after `fault` (vented, verified by read-back where the
+    /// link allowed it); it stays there until re-armed explicitly.
+    #[error("hardware in the safe state after a fault: {0}")]
+    Vented(Fault),
+    /// This very step tripped `fault`: the arm was vented.
+    #[error("hardware fault, safe state commanded (its read-back is on /pcm/safety): {0}")]
+    Faulted(Fault),
+    /// The step ran but the tracker gave no fresh position for it.
+    #[error("no fresh tracker position")]
+    NoPosition,
+}
+
 /// What one cycle did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CycleReport {
@@ -196,7 +216,8 @@ impl<T: Transport> Device<T> {
         self.client.stats()
     }
 
-    /// Send an armed device to the safe state when `flag` becomes true (Ctrl-C).
+    /// Send an armed device to the safe state when `flag` becomes true (the binary's stop flag:
+    /// `pcm_signal::install()`, set by SIGINT, SIGTERM or SIGHUP).
     pub fn set_interrupt_flag(&mut self, flag: &'static AtomicBool) {
         self.interrupt = Some(flag);
     }
@@ -528,7 +549,10 @@ impl<T: Transport> Device<T> {
             }
             if self.interrupt.is_some_and(|f| f.load(Ordering::SeqCst)) {
                 fault(
-                    Fault::new(FaultKind::Interrupted, "interrupted (Ctrl-C)"),
+                    Fault::new(
+                        FaultKind::Interrupted,
+                        "stop requested (Ctrl-C, SIGTERM or SIGHUP)",
+                    ),
                     &mut new_fault,
                 );
             }
@@ -822,8 +846,8 @@ impl<T: Transport> Drop for Device<T> {
     }
 }
 
-fn backend(e: impl std::fmt::Display) -> DynamicsError {
-    DynamicsError::Backend(e.to_string())
+fn backend(e: StepError) -> DynamicsError {
+    DynamicsError::from_backend(e)
 }
 
 impl<T: Transport> Dynamics for Device<T> {
@@ -843,22 +867,21 @@ impl<T: Transport> Dynamics for Device<T> {
         for _ in 0..self.cfg.control.settle_periods.max(1) {
             pos = Some(self.step(pressures)?);
         }
-        pos.ok_or_else(|| backend("no position"))
+        pos.ok_or_else(|| backend(StepError::NoPosition))
     }
 
     fn step(&mut self, command: &Pressures) -> Result<Position, DynamicsError> {
         if !self.sup.is_armed() {
             return Err(backend(match self.sup.fault() {
-                Some(f) => format!("hardware in the safe state after a fault: {f}"),
-                None => "hardware not armed".to_owned(),
+                Some(f) => StepError::Vented(f.clone()),
+                None => StepError::NotArmed,
             }));
         }
         self.pace();
         let r = self.cycle(Some(command));
         if let Some(f) = r.new_fault {
-            return Err(backend(format!("hardware fault, arm vented: {f}")));
+            return Err(backend(StepError::Faulted(f)));
         }
-        r.position
-            .ok_or_else(|| backend("no fresh tracker position"))
+        r.position.ok_or_else(|| backend(StepError::NoPosition))
     }
 }

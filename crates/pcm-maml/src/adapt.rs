@@ -268,9 +268,7 @@ impl<T: Float> Adapter<T> {
                 let p = sgd_params(pol.params(), &inner.grad, c.alpha);
                 pol.params_mut().copy_from_slice(&p);
             } else {
-                self.adam
-                    .step(pol.params_mut(), &inner.grad)
-                    .map_err(|e| MamlError::Config(e.to_string()))?;
+                self.adam.step(pol.params_mut(), &inner.grad)?;
             }
         }
         self.update += 1;

@@ -29,12 +29,19 @@ pub enum MamlError {
     /// A NaN or ±inf appeared in a loss, gradient or step (the update was rejected).
     #[error("non-finite {0}")]
     NonFinite(String),
-    /// The environment or its dynamics failed.
+    /// The environment or its dynamics failed; the environment's error is kept (through it a
+    /// hardware backend's own error: see `pcm_core::DynamicsError::backend`).
     #[error("environment: {0}")]
-    Env(String),
+    Env(#[from] pcm_env::EnvError),
     /// Writing the training log failed.
     #[error("log: {0}")]
-    Log(String),
+    Log(#[from] pcm_log::LogError),
+    /// The optimiser refused a step (a length mismatch between parameters and gradient).
+    #[error("optimiser: {0}")]
+    Optimiser(#[from] pcm_num::NumError),
+    /// A configuration could not be turned into JSON for a file's metadata.
+    #[error("configuration to JSON: {0}")]
+    Json(#[from] serde_json::Error),
     /// Reading or writing a file failed.
     #[error("{path}: {source}")]
     Io {
@@ -43,10 +50,4 @@ pub enum MamlError {
         /// The underlying error.
         source: std::io::Error,
     },
-}
-
-impl From<pcm_env::EnvError> for MamlError {
-    fn from(e: pcm_env::EnvError) -> Self {
-        MamlError::Env(e.to_string())
-    }
 }

@@ -160,7 +160,7 @@ pub fn rollout<B: BatchDynamics, T: Float>(
             got: k,
         });
     }
-    let env_err = |e: pcm_env::EnvError| MamlError::Env(e.to_string());
+    let env_err = MamlError::Env;
     let mut rng = match mode {
         ActionMode::Sample(s) => Some(ChaCha8Rng::seed_from_u64(s)),
         ActionMode::Mean => None,

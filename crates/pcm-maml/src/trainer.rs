@@ -139,12 +139,8 @@ impl MamlConfig {
         }
         self.trpo().validate()?;
         self.arch().validate()?;
-        self.env
-            .validate()
-            .map_err(|e| MamlError::Config(format!("env: {e}")))?;
-        self.tasks
-            .validate()
-            .map_err(|e| MamlError::Config(format!("tasks: {e}")))?;
+        self.env.validate()?;
+        self.tasks.validate()?;
         Ok(())
     }
 }
@@ -252,7 +248,7 @@ impl<B: BatchDynamics> Trainer<B> {
         let envs = (0..cfg.meta_batch)
             .map(|_| {
                 let dyns = make(cfg.trajectories)?;
-                VecEnv::new(dyns, cfg.env, &placeholder).map_err(|e| MamlError::Env(e.to_string()))
+                VecEnv::new(dyns, cfg.env, &placeholder).map_err(MamlError::Env)
             })
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Self {
@@ -315,8 +311,7 @@ impl<B: BatchDynamics> Trainer<B> {
 
     /// The metadata record of the current state.
     pub fn meta(&self) -> Result<PolicyMeta, MamlError> {
-        let config =
-            serde_json::to_value(&self.cfg).map_err(|e| MamlError::Config(e.to_string()))?;
+        let config = serde_json::to_value(&self.cfg)?;
         Ok(PolicyMeta::new(
             self.pol.arch().clone(),
             self.iteration as u64,
@@ -339,7 +334,7 @@ impl<B: BatchDynamics> Trainer<B> {
         } else {
             self.cfg.tasks.sample_filtered(n, seed, |_| true)
         };
-        r.map_err(|e| MamlError::Env(e.to_string()))
+        r.map_err(MamlError::Env)
     }
 
     /// One meta-iteration, top to bottom.
@@ -364,7 +359,7 @@ impl<B: BatchDynamics> Trainer<B> {
             .map(|(i, (env, task))| {
                 let (i, it) = (i as u64, it as u64);
                 env.set_tasks(&vec![*task; env.len()])
-                    .map_err(|e| MamlError::Env(e.to_string()))?;
+                    .map_err(MamlError::Env)?;
                 let pre = rollout(
                     env,
                     pol,
@@ -436,8 +431,7 @@ pub fn run_training<B: BatchDynamics>(
         let m = trainer.iterate()?;
         if let Some(log) = logger.as_deref_mut() {
             let t = log.now_ns();
-            log.metrics(t, "meta-train", m.iteration as u64, &m.pairs())
-                .map_err(|e| MamlError::Log(e.to_string()))?;
+            log.metrics(t, "meta-train", m.iteration as u64, &m.pairs())?;
         }
         on_iteration(&m);
         if every > 0 && trainer.iteration().is_multiple_of(every) {
