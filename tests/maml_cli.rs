@@ -245,6 +245,101 @@ fn adapt_prints_the_metrics_as_json_and_writes_its_log() {
     );
 }
 
+/// The nearest reachable point and its distance, as `pcm adapt` prints them for an unreachable
+/// target (`(x, y, z) mm, D mm away`).
+fn nearest_of(stderr: &str) -> ([f64; 3], f64) {
+    let tail = stderr
+        .split("nearest reachable point is (")
+        .nth(1)
+        .unwrap_or_else(|| panic!("no nearest point in {stderr}"));
+    let (xyz, rest) = tail.split_once(") mm, ").unwrap();
+    let p: Vec<f64> = xyz.split(", ").map(|v| v.parse().unwrap()).collect();
+    let d: f64 = rest.split_once(" mm away").unwrap().0.parse().unwrap();
+    ([p[0], p[1], p[2]], d)
+}
+
+#[test]
+fn adapt_refuses_an_unreachable_target_with_the_nearest_reachable_point() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Far above the arm's reach along its axis: the rest pose (0, 0, 830) is as high as it gets.
+    let target = [0.0, 0.0, 900.0];
+    let out = pcm()
+        .current_dir(tmp.path())
+        .args([
+            "adapt",
+            "--init",
+            "random",
+            "--target",
+            "0,0,900",
+            "--updates",
+            "1",
+        ])
+        .assert()
+        .failure()
+        .get_output()
+        .clone();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("not statically reachable") && err.contains("--allow-unreachable"),
+        "{err}"
+    );
+    let (nearest, d) = nearest_of(&err);
+    // The nearest point is the rest pose's height at best, and the distance is that gap.
+    assert!(
+        nearest[2] <= 830.1 && (target[2] - nearest[2] - d).abs() < 0.2,
+        "{err}"
+    );
+    assert!(
+        !tmp.path().join("adapt.mcap").exists(),
+        "refused before any work"
+    );
+
+    // Explicitly allowed, it runs and says so.
+    let out = pcm()
+        .current_dir(tmp.path())
+        .args([
+            "adapt",
+            "--init",
+            "random",
+            "--target",
+            "0,0,900",
+            "--updates",
+            "1",
+            "--allow-unreachable",
+            "--json",
+        ])
+        .assert()
+        .success()
+        .get_output()
+        .clone();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("running anyway"));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["target"], serde_json::json!(target));
+}
+
+#[test]
+fn run_hw_refuses_an_unreachable_target_before_touching_the_arm() {
+    let tmp = tempfile::tempdir().unwrap();
+    for sub in ["control", "finetune"] {
+        let mut cmd = pcm();
+        cmd.current_dir(tmp.path()).args([
+            "run-hw",
+            sub,
+            "--policy",
+            "no-such-policy",
+            "--target",
+            "0,0,900",
+            "--port",
+            "/dev/no-such-port",
+        ]);
+        if sub == "finetune" {
+            cmd.args(["--out", "tuned"]);
+        }
+        // Neither the policy nor the port is looked at: the target is refused first.
+        fails_with(&mut cmd, "not statically reachable");
+    }
+}
+
 #[test]
 fn demo_writes_the_run_directory() {
     let tmp = tempfile::tempdir().unwrap();

@@ -20,6 +20,10 @@ pub struct Args {
     /// Target position x,y,z in mm, e.g. `0,80,740` (the paper's Task 1).
     #[arg(long, allow_hyphen_values = true)]
     pub target: String,
+    /// Run even if the target is not statically reachable by the twin (by default such a target
+    /// is refused, with the nearest reachable point and its distance).
+    #[arg(long)]
+    pub allow_unreachable: bool,
     /// Number of adaptation updates (overrides the config file).
     #[arg(long)]
     pub updates: Option<usize>,
@@ -188,11 +192,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     cfg.validate()?;
     let backend = DynamicsSource::open(&args.dynamics, TwinConfig::default())?;
-    if !pcm_twin::ik::is_reachable(backend.workspace(), &target, 0.5) {
-        eprintln!(
-            "warning: target {target:?} mm is not statically reachable by the twin (IK residual > 0.5 mm)"
-        );
-    }
+    super::check_target(&target, backend.workspace(), args.allow_unreachable)?;
     let (mut pol, env_cfg, meta) = load_init(&args.init, cfg.seed)?;
     // Without a config file, the SGD step is the meta-training inner step the policy was trained
     // for.

@@ -78,6 +78,22 @@ pub enum EnvError {
         /// How many candidates were drawn.
         attempts: usize,
     },
+    /// A target the twin does not reach statically ([`crate::Task::check_reachable`]).
+    #[error(
+        "target ({:.1}, {:.1}, {:.1}) mm is not statically reachable: the nearest reachable point \
+         is ({:.1}, {:.1}, {:.1}) mm, {distance_mm:.1} mm away (tolerance {tolerance_mm} mm)",
+        target[0], target[1], target[2], nearest[0], nearest[1], nearest[2]
+    )]
+    Unreachable {
+        /// The target (mm).
+        target: [f64; 3],
+        /// The nearest point the static inverse kinematics reaches (mm).
+        nearest: [f64; 3],
+        /// ‖nearest − target‖ (mm).
+        distance_mm: f64,
+        /// The tolerance it was judged with (mm).
+        tolerance_mm: f64,
+    },
     /// The dynamics backend failed.
     #[error("dynamics: {0}")]
     Dynamics(#[from] DynamicsError),

@@ -2,7 +2,7 @@
 
 use pcm_core::Position;
 use pcm_twin::babble::TASK_BOX_MM;
-use pcm_twin::ik::{is_reachable, REACH_TOLERANCE_MM};
+use pcm_twin::ik::{is_reachable, nearest_reachable, REACH_TOLERANCE_MM};
 use pcm_twin::TwinConfig;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -23,6 +23,29 @@ impl Task {
     /// A task with target `target` (mm).
     pub const fn new(target: Position) -> Self {
         Self { target }
+    }
+}
+
+impl Task {
+    /// Refuse a target the twin `twin` cannot reach statically (the static IK does not get
+    /// within `tolerance_mm`, [`REACH_TOLERANCE_MM`] by default): an
+    /// [`EnvError::Unreachable`] naming the nearest point the twin reaches and its distance, so a
+    /// user can tell "unreachable" from "failed to learn". Every front end (the CLI's
+    /// `--allow-unreachable`, Python's `allow_unreachable=True`) calls this unless told not to.
+    pub fn check_reachable(&self, twin: &TwinConfig, tolerance_mm: f64) -> Result<(), EnvError> {
+        if !self.target.iter().all(|v| v.is_finite()) {
+            return Err(EnvError::NonFiniteTarget(self.target));
+        }
+        let sol = nearest_reachable(twin, &self.target, tolerance_mm);
+        if sol.error_mm <= tolerance_mm {
+            return Ok(());
+        }
+        Err(EnvError::Unreachable {
+            target: self.target,
+            nearest: sol.position,
+            distance_mm: sol.error_mm,
+            tolerance_mm,
+        })
     }
 }
 

@@ -77,3 +77,57 @@ fn an_unreachable_box_is_an_error_not_a_hang() {
     let t: Task = serde_json::from_str(r#"{"target": [1, 2, 3]}"#).unwrap();
     assert_eq!(t, Task::new([1.0, 2.0, 3.0]));
 }
+
+#[test]
+fn unreachable_targets_are_refused_with_the_nearest_reachable_point() {
+    let twin = TwinConfig::default();
+    let tol = pcm_twin::ik::REACH_TOLERANCE_MM;
+    for task in [PAPER_TASK_1, PAPER_TASK_2, HARDWARE_TASK] {
+        task.check_reachable(&twin, tol).unwrap();
+    }
+    // Beside the workspace (far out in x), and above the rest pose (the tip is highest at rest).
+    for target in [[400.0, 0.0, 700.0], [0.0, 0.0, 900.0]] {
+        match Task::new(target).check_reachable(&twin, tol) {
+            Err(EnvError::Unreachable {
+                target: t,
+                nearest,
+                distance_mm,
+                tolerance_mm,
+            }) => {
+                assert_eq!((t, tolerance_mm), (target, tol));
+                let d = (0..3)
+                    .map(|a| (nearest[a] - target[a]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                assert!(
+                    (d - distance_mm).abs() < 1e-9 && d > 50.0,
+                    "{d} vs {distance_mm}"
+                );
+                // The nearest point is itself reachable, and nothing reachable is much closer:
+                // a few steps from it toward the target leave the workspace.
+                Task::new(nearest).check_reachable(&twin, tol).unwrap();
+                let toward = |f: f64| {
+                    let mut p = nearest;
+                    for a in 0..3 {
+                        p[a] += f * (target[a] - nearest[a]);
+                    }
+                    p
+                };
+                assert!(Task::new(toward(0.2)).check_reachable(&twin, tol).is_err());
+                let msg = EnvError::Unreachable {
+                    target,
+                    nearest,
+                    distance_mm,
+                    tolerance_mm,
+                }
+                .to_string();
+                assert!(msg.contains("nearest reachable point") && msg.contains("mm away"));
+            }
+            other => panic!("{target:?}: expected Unreachable, got {other:?}"),
+        }
+    }
+    assert!(matches!(
+        Task::new([f64::NAN, 0.0, 700.0]).check_reachable(&twin, tol),
+        Err(EnvError::NonFiniteTarget(_))
+    ));
+}

@@ -4,9 +4,10 @@
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pcm_core::Pressures;
 use pcm_env::{
-    AnyArm, AnyBatch, Autoreset, EnvConfig, ObsMode, ReachEnv, RewardKind, StepInfo, Task,
-    TaskDistribution, VecEnv, VecStep, MAX_OBS_DIM, PAPER_TASK_1,
+    AnyArm, AnyBatch, Autoreset, EnvConfig, EnvError, ObsMode, ReachEnv, RewardKind, StepInfo,
+    Task, TaskDistribution, VecEnv, VecStep, MAX_OBS_DIM, PAPER_TASK_1,
 };
+use pcm_twin::ik::REACH_TOLERANCE_MM;
 use pcm_twin::TwinConfig;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -43,19 +44,37 @@ fn env_config(
     Ok(cfg)
 }
 
-/// The task an environment starts with: `target` (mm), else one drawn from p(T) with
-/// `task_seed`, else the paper's task 1.
+/// A target the user gave (mm): refused with `ValueError` when the twin `workspace` does not
+/// reach it statically (the message names the nearest reachable point and its distance),
+/// unless `allow` (`allow_unreachable=True`).
+fn user_task(target: [f64; 3], workspace: &TwinConfig, allow: bool) -> PyResult<Task> {
+    let task = Task::new(target);
+    if allow {
+        return Ok(task);
+    }
+    match task.check_reachable(workspace, REACH_TOLERANCE_MM) {
+        Ok(()) => Ok(task),
+        Err(e @ EnvError::Unreachable { .. }) => Err(PyValueError::new_err(format!(
+            "{e}; pass allow_unreachable=True to run anyway"
+        ))),
+        Err(e) => Err(env_err(e)),
+    }
+}
+
+/// The task an environment starts with: `target` (mm, checked as [`user_task`]), else one drawn
+/// from p(T) with `task_seed`, else the paper's task 1.
 fn initial_task(
     target: Option<&Bound<'_, PyAny>>,
     task_seed: Option<u64>,
     dist: &TaskDistribution,
     workspace: &TwinConfig,
+    allow_unreachable: bool,
 ) -> PyResult<Task> {
     match (target, task_seed) {
         (Some(_), Some(_)) => Err(PyValueError::new_err(
             "give either target or task_seed, not both",
         )),
-        (Some(t), None) => Ok(Task::new(read3(t, "target")?)),
+        (Some(t), None) => user_task(read3(t, "target")?, workspace, allow_unreachable),
         (None, Some(seed)) => Ok(dist.sample(workspace, 1, seed).map_err(env_err)?[0]),
         (None, None) => Ok(PAPER_TASK_1),
     }
@@ -95,6 +114,7 @@ pub struct ReachCore {
     dist: TaskDistribution,
     workspace: TwinConfig,
     resample_task: bool,
+    allow_unreachable: bool,
 }
 
 #[pymethods]
@@ -102,7 +122,7 @@ impl ReachCore {
     #[new]
     #[pyo3(signature = (dynamics = "twin", target = None, task_seed = None, obs_mode = "pressures",
         horizon = 10, delta_u_max_kpa = 100.0, reward_scale_mm = 100.0, twin_config = None,
-        resample_task = false, reward = "squared"))]
+        resample_task = false, reward = "squared", allow_unreachable = false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -116,6 +136,7 @@ impl ReachCore {
         twin_config: Option<&Bound<'_, PyAny>>,
         resample_task: bool,
         reward: &str,
+        allow_unreachable: bool,
     ) -> PyResult<Self> {
         let cfg = env_config(obs_mode, horizon, delta_u_max_kpa, reward_scale_mm, reward)?;
         let src = source(
@@ -125,13 +146,14 @@ impl ReachCore {
         )?;
         let workspace = src.workspace().clone();
         let dist = TaskDistribution::default();
-        let task = initial_task(target, task_seed, &dist, &workspace)?;
+        let task = initial_task(target, task_seed, &dist, &workspace, allow_unreachable)?;
         let env = ReachEnv::new(src.arm().map_err(env_err)?, cfg, task).map_err(env_err)?;
         Ok(Self {
             env,
             dist,
             workspace,
             resample_task,
+            allow_unreachable,
         })
     }
 
@@ -195,8 +217,12 @@ impl ReachCore {
     /// Set the target x* (mm).
     #[setter]
     fn set_target(&mut self, target: &Bound<'_, PyAny>) -> PyResult<()> {
-        let t = read3(target, "target")?;
-        self.env.set_task(Task::new(t)).map_err(env_err)
+        let t = user_task(
+            read3(target, "target")?,
+            &self.workspace,
+            self.allow_unreachable,
+        )?;
+        self.env.set_task(t).map_err(env_err)
     }
 
     /// Start an episode; returns (obs, info).
@@ -212,8 +238,8 @@ impl ReachCore {
             .map(|p| read6(p, "initial_pressures"))
             .transpose()?;
         if let Some(t) = target {
-            let t = read3(t, "target")?;
-            self.env.set_task(Task::new(t)).map_err(env_err)?;
+            let t = user_task(read3(t, "target")?, &self.workspace, self.allow_unreachable)?;
+            self.env.set_task(t).map_err(env_err)?;
         }
         self.env.reset(seed, initial.as_ref()).map_err(env_err)?;
         if self.resample_task && target.is_none() {
@@ -261,6 +287,8 @@ pub struct VecCore {
     out: VecStep,
     actions: Vec<f64>,
     obs32: Vec<f32>,
+    workspace: TwinConfig,
+    allow_unreachable: bool,
 }
 
 impl VecCore {
@@ -334,7 +362,8 @@ impl VecCore {
     #[new]
     #[pyo3(signature = (num_envs, dynamics = "twin", targets = None, task_seed = None,
         obs_mode = "pressures", horizon = 10, delta_u_max_kpa = 100.0, reward_scale_mm = 100.0,
-        twin_config = None, autoreset_mode = "NextStep", reward = "squared"))]
+        twin_config = None, autoreset_mode = "NextStep", reward = "squared",
+        allow_unreachable = false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -349,6 +378,7 @@ impl VecCore {
         twin_config: Option<&Bound<'_, PyAny>>,
         autoreset_mode: &str,
         reward: &str,
+        allow_unreachable: bool,
     ) -> PyResult<Self> {
         if num_envs == 0 {
             return Err(PyValueError::new_err("num_envs must be ≥ 1"));
@@ -360,7 +390,8 @@ impl VecCore {
             dynamics,
             config_json(twin_config, "twin_config")?.as_deref(),
         )?;
-        let tasks = vec_tasks(targets, task_seed, num_envs, src.workspace())?;
+        let workspace = src.workspace().clone();
+        let tasks = vec_tasks(targets, task_seed, num_envs, &workspace, allow_unreachable)?;
         let mut env =
             VecEnv::new(src.batch(num_envs).map_err(env_err)?, cfg, &tasks).map_err(env_err)?;
         env.set_autoreset(mode);
@@ -370,6 +401,8 @@ impl VecCore {
             actions: vec![0.0; num_envs * 6],
             obs32: Vec::with_capacity(num_envs * env.obs_dim()),
             env,
+            workspace,
+            allow_unreachable,
         })
     }
 
@@ -423,7 +456,12 @@ impl VecCore {
     /// Set the targets of all arms from a (B, 3) array (or one (3,) target for all).
     #[setter]
     fn set_targets(&mut self, targets: &Bound<'_, PyAny>) -> PyResult<()> {
-        let tasks = read_targets(targets, self.env.len())?;
+        let tasks = read_targets(
+            targets,
+            self.env.len(),
+            &self.workspace,
+            self.allow_unreachable,
+        )?;
         self.env.set_tasks(&tasks).map_err(env_err)
     }
 
@@ -528,18 +566,31 @@ impl VecCore {
     }
 }
 
-/// Targets of a vectorised environment: a (B, 3) array, one (3,) target for all, or None.
-fn read_targets(targets: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<Task>> {
+/// Targets of a vectorised environment: a (B, 3) array or one (3,) target for all, each checked
+/// as [`user_task`] (a repeated target once).
+fn read_targets(
+    targets: &Bound<'_, PyAny>,
+    n: usize,
+    workspace: &TwinConfig,
+    allow_unreachable: bool,
+) -> PyResult<Vec<Task>> {
     let mut one = [0.0; 3];
     if read_floats(targets, "targets", &[3], &mut one).is_ok() {
-        return Ok(vec![Task::new(one); n]);
+        return Ok(vec![user_task(one, workspace, allow_unreachable)?; n]);
     }
     let mut flat = vec![0.0; n * 3];
     read_floats(targets, "targets", &[n, 3], &mut flat)?;
-    Ok(flat
-        .chunks_exact(3)
-        .map(|c| Task::new([c[0], c[1], c[2]]))
-        .collect())
+    let mut tasks: Vec<Task> = Vec::with_capacity(n);
+    for (b, c) in flat.chunks_exact(3).enumerate() {
+        let t = [c[0], c[1], c[2]];
+        match tasks.iter().find(|k| k.target == t) {
+            Some(k) => tasks.push(*k),
+            None => tasks.push(user_task(t, workspace, allow_unreachable).map_err(|e| {
+                PyValueError::new_err(format!("targets[{b}]: {}", e.value(targets.py())))
+            })?),
+        }
+    }
+    Ok(tasks)
 }
 
 fn vec_tasks(
@@ -547,12 +598,13 @@ fn vec_tasks(
     task_seed: Option<u64>,
     n: usize,
     workspace: &TwinConfig,
+    allow_unreachable: bool,
 ) -> PyResult<Vec<Task>> {
     match (targets, task_seed) {
         (Some(_), Some(_)) => Err(PyValueError::new_err(
             "give either targets or task_seed, not both",
         )),
-        (Some(t), None) => read_targets(t, n),
+        (Some(t), None) => read_targets(t, n, workspace, allow_unreachable),
         (None, Some(seed)) => TaskDistribution::default()
             .sample(workspace, n, seed)
             .map_err(env_err),

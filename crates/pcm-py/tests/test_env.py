@@ -266,3 +266,51 @@ def test_reward_option_distance_and_bad_name() -> None:
     assert rv[0] == pytest.approx(r_d)
     with pytest.raises(ValueError, match="reward"):
         pcm.ReachEnv(reward="cubic")
+
+
+UNREACHABLE = (0.0, 0.0, 900.0)  # above the rest pose (0, 0, 830): the tip is highest at rest
+
+
+def _nearest(message: str) -> tuple[np.ndarray, float]:
+    """The nearest reachable point and its distance, as the refusal names them."""
+    tail = message.split("nearest reachable point is (")[1]
+    xyz, rest = tail.split(") mm, ", 1)
+    return np.array([float(v) for v in xyz.split(", ")]), float(rest.split(" mm away")[0])
+
+
+def test_an_unreachable_target_is_refused_with_the_nearest_reachable_point() -> None:
+    with pytest.raises(ValueError, match="not statically reachable") as err:
+        pcm.ReachEnv(target=UNREACHABLE)
+    message = str(err.value)
+    assert "allow_unreachable=True" in message
+    nearest, distance = _nearest(message)
+    assert nearest[2] <= 830.1
+    assert abs(np.linalg.norm(nearest - np.array(UNREACHABLE)) - distance) < 0.2
+    # The nearest point it names is itself accepted.
+    pcm.ReachEnv(target=tuple(nearest))
+
+    env = pcm.ReachEnv()  # the paper's task 1, reachable
+    with pytest.raises(ValueError, match="not statically reachable"):
+        env.reset(seed=0, options={"target": UNREACHABLE})
+    with pytest.raises(ValueError, match="not statically reachable"):
+        env.target = UNREACHABLE
+    np.testing.assert_array_equal(env.target, [0.0, 80.0, 740.0])
+
+    with pytest.raises(ValueError, match=r"targets\[1\].*not statically reachable"):
+        pcm.VecReachEnv(2, targets=[(0.0, 80.0, 740.0), UNREACHABLE])
+    venv = pcm.VecReachEnv(2)
+    with pytest.raises(ValueError, match="not statically reachable"):
+        venv.reset(seed=0, options={"targets": UNREACHABLE})
+
+
+def test_allow_unreachable_runs_an_unreachable_target() -> None:
+    env = pcm.ReachEnv(target=UNREACHABLE, allow_unreachable=True)
+    _, info = env.reset(seed=0)
+    np.testing.assert_array_equal(info["target"], UNREACHABLE)
+    _, _, _, _, info = env.step(np.zeros(6, dtype=np.float32))
+    assert info["distance"] > 60.0
+    env = gym.make("pcm/Reach-v0", target=UNREACHABLE, allow_unreachable=True)
+    env.reset(seed=0)
+    venv = pcm.VecReachEnv(2, targets=UNREACHABLE, allow_unreachable=True)
+    venv.reset(seed=0)
+    np.testing.assert_array_equal(venv.targets, [UNREACHABLE, UNREACHABLE])

@@ -158,13 +158,21 @@ fn levenberg_marquardt(
     }
 }
 
-/// Whether `target` (mm) is statically reachable: the inverse kinematics gets within `tol_mm`.
-pub fn is_reachable(cfg: &TwinConfig, target: &Position, tol_mm: f64) -> bool {
+/// The statically reachable point nearest to `target` (mm), as far as the bounded inverse
+/// kinematics finds it: the IK minimises ‖tip(p) − x*‖ over p ∈ [0, p_max]⁶, so its
+/// solution's `position` is that point and `error_mm` its distance (0 up to `tol_mm / 2` for a
+/// reachable target: the search stops there).
+pub fn nearest_reachable(cfg: &TwinConfig, target: &Position, tol_mm: f64) -> IkSolution {
     let opts = IkOptions {
         tolerance_mm: 0.5 * tol_mm,
         ..IkOptions::default()
     };
-    solve_ik(cfg, target, &opts).error_mm <= tol_mm
+    solve_ik(cfg, target, &opts)
+}
+
+/// Whether `target` (mm) is statically reachable: the inverse kinematics gets within `tol_mm`.
+pub fn is_reachable(cfg: &TwinConfig, target: &Position, tol_mm: f64) -> bool {
+    nearest_reachable(cfg, target, tol_mm).error_mm <= tol_mm
 }
 
 #[cfg(test)]

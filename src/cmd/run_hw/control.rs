@@ -35,6 +35,10 @@ pub struct Args {
     /// Target position x,y,z in mm.
     #[arg(long, value_name = "X,Y,Z", value_parser = parse_target, allow_hyphen_values = true)]
     target: [f64; 3],
+    /// Run even if the target is not statically reachable by the twin (by default such a target
+    /// is refused before the arm is touched, with the nearest reachable point and its distance).
+    #[arg(long)]
+    allow_unreachable: bool,
     /// Number of episodes.
     #[arg(long, default_value_t = 1)]
     episodes: u64,
@@ -62,6 +66,11 @@ pub fn env_config(meta: &pcm_maml::checkpoint::PolicyMeta) -> anyhow::Result<Env
 
 /// Run `pcm run-hw control`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    crate::cmd::check_target(
+        &args.target,
+        &pcm_twin::TwinConfig::default(),
+        args.allow_unreachable,
+    )?;
     let (pol, meta) = pcm_maml::checkpoint::load(&args.policy)
         .with_context(|| format!("loading the policy {}", args.policy.display()))?;
     let env_cfg = env_config(&meta)?;

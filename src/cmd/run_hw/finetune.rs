@@ -28,6 +28,10 @@ pub struct Args {
     /// Target position x,y,z in mm.
     #[arg(long, value_name = "X,Y,Z", value_parser = parse_target, allow_hyphen_values = true)]
     target: [f64; 3],
+    /// Run even if the target is not statically reachable by the twin (by default such a target
+    /// is refused before the arm is touched, with the nearest reachable point and its distance).
+    #[arg(long)]
+    allow_unreachable: bool,
     /// Directory for the fine-tuned policy.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -52,6 +56,11 @@ pub struct Args {
 
 /// Run `pcm run-hw finetune`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    crate::cmd::check_target(
+        &args.target,
+        &pcm_twin::TwinConfig::default(),
+        args.allow_unreachable,
+    )?;
     let mut cfg: AdaptConfig = match &args.adapt {
         Some(p) => crate::config::load_toml(p)?,
         None => AdaptConfig {

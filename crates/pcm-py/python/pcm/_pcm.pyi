@@ -29,6 +29,7 @@ class ReachCore:
         twin_config: dict[str, Any] | None = None,
         resample_task: bool = False,
         reward: str = "squared",
+        allow_unreachable: bool = False,
     ) -> None: ...
     @property
     def obs_dim(self) -> int: ...
@@ -76,6 +77,7 @@ class VecCore:
         twin_config: dict[str, Any] | None = None,
         autoreset_mode: str = "NextStep",
         reward: str = "squared",
+        allow_unreachable: bool = False,
     ) -> None: ...
     @property
     def num_envs(self) -> int: ...

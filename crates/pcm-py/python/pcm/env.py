@@ -78,6 +78,10 @@ class ReachEnv(gym.Env[np.ndarray, np.ndarray]):
         resample_task: draw a new reachable target from the task distribution at every reset
             (seeded by the episode), e.g. for goal-conditioned training.
         render_mode: only ``None`` (no rendering).
+        allow_unreachable: accept a ``target`` the twin does not reach statically. By default such
+            a target (here, in ``options["target"]`` or set on ``.target``) raises ``ValueError``
+            naming the nearest reachable point and its distance, so "unreachable" is never
+            mistaken for "failed to learn".
     """
 
     metadata: dict[str, Any] = {"render_modes": [], "render_fps": 10}
@@ -95,6 +99,7 @@ class ReachEnv(gym.Env[np.ndarray, np.ndarray]):
         resample_task: bool = False,
         render_mode: str | None = None,
         reward: str = "squared",
+        allow_unreachable: bool = False,
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode={render_mode!r}: pcm/Reach-v0 has no render modes")
@@ -110,6 +115,7 @@ class ReachEnv(gym.Env[np.ndarray, np.ndarray]):
             twin_config,
             bool(resample_task),
             reward=reward,
+            allow_unreachable=bool(allow_unreachable),
         )
         self.observation_space, self.action_space = _spaces(self._core)
         self._seeded = False
@@ -127,6 +133,7 @@ class ReachEnv(gym.Env[np.ndarray, np.ndarray]):
                 "twin_config": twin_config,
                 "resample_task": resample_task,
                 "reward": reward,
+                "allow_unreachable": allow_unreachable,
             }
             self.spec = dataclasses.replace(gym.spec(ENV_ID), kwargs=kwargs)
 
@@ -192,6 +199,8 @@ class VecReachEnv(VectorEnv):
     Arms run in parallel (rayon, GIL released). Each arm has its own target (``targets`` of shape
     (num_envs, 3) or one (3,) target for all; or ``task_seed`` to draw them from the task
     distribution). ``reset(seed=s)`` seeds arm i with ``s + i``, as Gymnasium's vector envs do.
+    Targets the twin does not reach statically raise ``ValueError`` (naming the arm, the nearest
+    reachable point and its distance) unless ``allow_unreachable=True``.
 
     Autoreset follows ``metadata["autoreset_mode"]`` exactly: ``NEXT_STEP`` (default) resets an
     arm on the step after it ended (its action is ignored, reward 0, flags False); ``SAME_STEP``
@@ -215,6 +224,7 @@ class VecReachEnv(VectorEnv):
         autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
         reward: str = "squared",
+        allow_unreachable: bool = False,
         **kwargs: Any,
     ) -> None:
         if render_mode is not None:
@@ -240,6 +250,7 @@ class VecReachEnv(VectorEnv):
             twin_config,
             mode.value,
             reward=reward,
+            allow_unreachable=bool(allow_unreachable),
         )
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
         self.autoreset_mode = mode
