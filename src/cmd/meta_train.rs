@@ -14,7 +14,8 @@ use std::path::{Path, PathBuf};
 /// Arguments of `pcm meta-train`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Dynamics to train on: `twin`, or the directory of a trained LSTM surrogate.
+    /// Dynamics to train on: `twin`, `twin:PLANT.toml` (a plant: a TOML file of the twin's
+    /// fields, e.g. arms/stiff.toml), or the directory of a trained LSTM surrogate.
     #[arg(long, default_value = "twin")]
     pub dynamics: String,
     /// Output directory for the checkpoint and the MCAP logs.

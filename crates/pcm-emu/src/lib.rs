@@ -80,6 +80,85 @@ pub fn twin_for(cfg: &HwConfig) -> Result<pcm_twin::Twin, pcm_twin::TwinConfigEr
     })
 }
 
+/// A plant that cannot be served with a hardware config ([`twin_for_plant`]).
+#[derive(Debug, thiserror::Error)]
+pub enum PlantError {
+    /// The plant sets a timing or pressure limit that the hardware config contradicts.
+    #[error(
+        "the plant's {field} = {plant} conflicts with the hardware config's {hw} ({source_key}): \
+         leave {field} out of the plant file or make the two agree"
+    )]
+    Conflict {
+        /// The plant field.
+        field: &'static str,
+        /// Its value in the plant.
+        plant: f64,
+        /// The hardware config's value.
+        hw: f64,
+        /// Where the hardware config sets it.
+        source_key: &'static str,
+    },
+    /// The combined configuration is out of range.
+    #[error(transparent)]
+    Twin(#[from] pcm_twin::TwinConfigError),
+}
+
+/// The twin for an emulated device of `cfg` that serves the plant `plant` (a lab arm, e.g. from
+/// `TwinConfig::load`): the plant's physics with the hardware config's control period and
+/// p_max. The rule: a plant field still at the default twin's value counts as unset, so
+/// - `dt_s` and `p_max_kpa` come from the hardware config (`control.period_ms`,
+///   `limits.p_max_kpa`); a plant that sets them to another value than the hardware config's
+///   is a [`PlantError::Conflict`];
+/// - `substep_s` is the plant's, shortened to the period where that is shorter;
+/// - `delay_s` is the plant's; the default delay is halved to 0.5·dt where the period is that
+///   short (as [`twin_for`]), a plant's own delay of at least dt is a conflict.
+///
+/// `twin_for_plant(cfg, &TwinConfig::default())` is [`twin_for`]`(cfg)`.
+pub fn twin_for_plant(
+    cfg: &HwConfig,
+    plant: &pcm_twin::TwinConfig,
+) -> Result<pcm_twin::Twin, PlantError> {
+    let d = pcm_twin::TwinConfig::default();
+    let dt = cfg.dt_s();
+    let p_max = cfg.limits.p_max_kpa;
+    let agree = |a: f64, b: f64| (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1.0);
+    if !agree(plant.dt_s, d.dt_s) && !agree(plant.dt_s, dt) {
+        return Err(PlantError::Conflict {
+            field: "dt_s",
+            plant: plant.dt_s,
+            hw: dt,
+            source_key: "control.period_ms / 1000",
+        });
+    }
+    if !agree(plant.p_max_kpa, d.p_max_kpa) && !agree(plant.p_max_kpa, p_max) {
+        return Err(PlantError::Conflict {
+            field: "p_max_kpa",
+            plant: plant.p_max_kpa,
+            hw: p_max,
+            source_key: "limits.p_max_kpa",
+        });
+    }
+    let delay_s = if plant.delay_s < dt {
+        plant.delay_s
+    } else if agree(plant.delay_s, d.delay_s) {
+        0.5 * dt
+    } else {
+        return Err(PlantError::Conflict {
+            field: "delay_s",
+            plant: plant.delay_s,
+            hw: dt,
+            source_key: "control.period_ms / 1000, which the delay must stay below",
+        });
+    };
+    Ok(pcm_twin::Twin::new(pcm_twin::TwinConfig {
+        dt_s: dt,
+        substep_s: plant.substep_s.min(dt),
+        delay_s,
+        p_max_kpa: p_max,
+        ..plant.clone()
+    })?)
+}
+
 /// Injected faults; change them at any time with [`Emulator::set_faults`].
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Faults {

@@ -1,4 +1,5 @@
-//! The dynamics an environment runs on, chosen by name: `"twin"` or the directory of a saved LSTM
+//! The dynamics an environment runs on, chosen by name: `"twin"`, `"twin:PATH.toml"` (a plant:
+//! a twin described by a TOML file of [`TwinConfig`]'s fields) or the directory of a saved LSTM
 //! surrogate, behind one [`Dynamics`] type ([`AnyArm`]) and one [`BatchDynamics`] type
 //! ([`AnyBatch`]), so that callers (the Python binding, training, the CLI) write one code path.
 
@@ -18,6 +19,13 @@ use crate::ParBatch;
 pub enum DynamicsSource {
     /// The physics twin.
     Twin(TwinConfig),
+    /// A plant: the twin described by the TOML file `path` (`twin:PATH`).
+    Plant {
+        /// The plant's configuration (the file's fields, the rest default).
+        config: TwinConfig,
+        /// The plant file.
+        path: PathBuf,
+    },
     /// An LSTM surrogate loaded from `dir`; `workspace` is the twin used for reachability.
     Surrogate {
         /// The loaded model (one arm, settled at rest).
@@ -30,10 +38,21 @@ pub enum DynamicsSource {
 }
 
 impl DynamicsSource {
-    /// Open `name`: `"twin"` → the twin with configuration `twin`; anything else is the
-    /// directory of a saved surrogate (`surrogate.safetensors` + `surrogate.json`), with `twin`
-    /// as its workspace model. The twin configuration is validated either way.
+    /// Open `name`: `"twin"` → the twin with configuration `twin`; `"twin:PATH"` → the plant
+    /// described by the TOML file PATH (any subset of [`TwinConfig`]'s fields, the rest default;
+    /// `twin` is not used), which is also its workspace; anything else is the directory of a
+    /// saved surrogate (`surrogate.safetensors` + `surrogate.json`), with `twin` as its
+    /// workspace model. The twin configuration is validated either way; a plant file that
+    /// cannot be read, has an unknown key or an out-of-range value is [`EnvError::TwinFile`],
+    /// naming the file and the key or field.
     pub fn open(name: &str, twin: TwinConfig) -> Result<Self, EnvError> {
+        if let Some(path) = name.strip_prefix("twin:") {
+            let config = TwinConfig::load(path)?;
+            return Ok(Self::Plant {
+                config,
+                path: PathBuf::from(path),
+            });
+        }
         twin.validate()?;
         if name == "twin" {
             return Ok(Self::Twin(twin));
@@ -50,7 +69,7 @@ impl DynamicsSource {
     /// The twin configuration that defines the reachable workspace.
     pub fn workspace(&self) -> &TwinConfig {
         match self {
-            Self::Twin(c) => c,
+            Self::Twin(c) | Self::Plant { config: c, .. } => c,
             Self::Surrogate { workspace, .. } => workspace,
         }
     }
@@ -58,15 +77,16 @@ impl DynamicsSource {
     /// The surrogate directory, if this is a surrogate.
     pub fn surrogate_dir(&self) -> Option<&Path> {
         match self {
-            Self::Twin(_) => None,
+            Self::Twin(_) | Self::Plant { .. } => None,
             Self::Surrogate { dir, .. } => Some(dir),
         }
     }
 
-    /// A short description for logs: `twin` or `surrogate DIR`.
+    /// A short description for logs: `twin`, `twin:PATH` or `surrogate DIR`.
     pub fn describe(&self) -> String {
         match self {
             Self::Twin(_) => "twin".into(),
+            Self::Plant { path, .. } => format!("twin:{}", path.display()),
             Self::Surrogate { dir, .. } => format!("surrogate {}", dir.display()),
         }
     }
@@ -74,7 +94,9 @@ impl DynamicsSource {
     /// One arm.
     pub fn arm(&self) -> Result<AnyArm, EnvError> {
         match self {
-            Self::Twin(c) => Ok(AnyArm::Twin(Twin::new(c.clone())?)),
+            Self::Twin(c) | Self::Plant { config: c, .. } => {
+                Ok(AnyArm::Twin(Twin::new(c.clone())?))
+            }
             Self::Surrogate { model, .. } => Ok(AnyArm::Surrogate((**model).clone())),
         }
     }
@@ -83,7 +105,9 @@ impl DynamicsSource {
     /// native batch (one forward pass for all arms).
     pub fn batch(&self, n: usize) -> Result<AnyBatch, EnvError> {
         match self {
-            Self::Twin(c) => Ok(AnyBatch::Twin(ParBatch::new(Twin::new(c.clone())?, n))),
+            Self::Twin(c) | Self::Plant { config: c, .. } => {
+                Ok(AnyBatch::Twin(ParBatch::new(Twin::new(c.clone())?, n)))
+            }
             Self::Surrogate { model, .. } => Ok(AnyBatch::Surrogate(Box::new(model.batch(n)))),
         }
     }

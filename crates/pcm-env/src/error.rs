@@ -2,7 +2,7 @@
 
 use pcm_core::DynamicsError;
 use pcm_surrogate::SurrogateError;
-use pcm_twin::TwinConfigError;
+use pcm_twin::{TwinConfigError, TwinFileError};
 use thiserror::Error;
 
 /// Everything that can go wrong in a task, a task distribution or an environment.
@@ -100,6 +100,9 @@ pub enum EnvError {
     /// A twin configuration value is out of range.
     #[error(transparent)]
     Twin(#[from] TwinConfigError),
+    /// A plant file (`twin:PATH`) cannot be read, has an unknown key or an out-of-range value.
+    #[error(transparent)]
+    TwinFile(#[from] TwinFileError),
     /// A surrogate model could not be loaded (missing, truncated or mismatched files).
     #[error("surrogate: {0}")]
     Surrogate(#[from] SurrogateError),

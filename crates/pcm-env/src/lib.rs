@@ -57,8 +57,8 @@
 //! # Ok::<(), pcm_env::EnvError>(())
 //! ```
 //!
-//! [`DynamicsSource::open`] picks the backend by name (`"twin"` or a surrogate directory) and
-//! builds [`AnyArm`] / [`AnyBatch`] for it.
+//! [`DynamicsSource::open`] picks the backend by name (`"twin"`, `"twin:PLANT.toml"` or a
+//! surrogate directory) and builds [`AnyArm`] / [`AnyBatch`] for it.
 //!
 //! [`VecEnv::step`] is the full form (Gymnasium-style output with truncation flags, infos and the
 //! [`Autoreset`] modes of Gymnasium 1.x) into a [`VecStep`] from [`VecEnv::output`].

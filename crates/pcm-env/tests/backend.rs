@@ -50,3 +50,36 @@ fn bad_backends_are_named_errors() {
     let err = DynamicsSource::open("twin", bad).unwrap_err();
     assert!(err.to_string().contains("noise_mm"), "{err}");
 }
+
+#[test]
+fn plants_open_from_toml_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let plant = dir.path().join("stiff.toml");
+    std::fs::write(&plant, "# stiffer\nbending_stiffness_nm2 = 6.5\n").unwrap();
+    let name = format!("twin:{}", plant.display());
+    let src = DynamicsSource::open(&name, TwinConfig::default()).unwrap();
+    assert_eq!(src.workspace().bending_stiffness_nm2, 6.5);
+    assert_eq!(src.describe(), name);
+    assert!(src.surrogate_dir().is_none());
+    src.arm().unwrap();
+    src.batch(2).unwrap();
+
+    let missing = dir.path().join("nope.toml");
+    let err = DynamicsSource::open(
+        &format!("twin:{}", missing.display()),
+        TwinConfig::default(),
+    )
+    .unwrap_err();
+    assert!(matches!(err, EnvError::TwinFile(_)), "{err}");
+    assert!(err.to_string().contains("nope.toml"), "{err}");
+
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "tau_fill_s = -1\n").unwrap();
+    let err = DynamicsSource::open(&format!("twin:{}", bad.display()), TwinConfig::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("bad.toml") && err.contains("tau_fill_s"),
+        "{err}"
+    );
+}

@@ -1,10 +1,12 @@
 //! The held-out experiment of SPEC §8: meta-train (or resume a checkpoint), then adapt from the
 //! meta-initialisation and from random initialisations on held-out targets drawn from p(T) with
 //! seed 999 999 (never used in meta-training, whose tasks come from the run's seed), and on the
-//! paper's Task 1 and Task 2. Each adapted policy is also run on the twin (the transfer gap).
+//! paper's Task 1 and Task 2. Each adapted policy is also run on the twin (the transfer gap),
+//! or on the plant `plant=twin:PLANT.toml` (e.g. `plant=twin:arms/stiff.toml`).
 //!
 //! ```text
-//! cargo run --release -p pcm-maml --example maml_heldout -- dir=DIR [dynamics=twin|SURROGATE_DIR]
+//! cargo run --release -p pcm-maml --example maml_heldout -- dir=DIR [dynamics=twin|twin:PLANT.toml|SURROGATE_DIR]
+//!     [plant=twin|twin:PLANT.toml]
 //!     [iterations=300] [updates=100] [tasks=20] [random=1] [paper=1] [heldout_seed=999999]
 //!     [train='TOML of MamlConfig fields'] [adapt='TOML of AdaptConfig fields']
 //! ```
@@ -48,7 +50,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let with_random = get("random", "1") == "1";
     let with_paper = get("paper", "1") == "1";
     let backend = DynamicsSource::open(&get("dynamics", "twin"), TwinConfig::default())?;
-    let twin = DynamicsSource::open("twin", TwinConfig::default())?;
+    let twin = DynamicsSource::open(&get("plant", "twin"), TwinConfig::default())?;
     let make = |n: usize| -> Result<_, MamlError> { Ok(backend.batch(n)?) };
 
     let mut tr = if dir.join("policy.safetensors").exists() {

@@ -23,17 +23,31 @@ pub fn twin_config(json: Option<&str>) -> PyResult<TwinConfig> {
     Ok(cfg)
 }
 
-/// Resolve the `dynamics` argument: `"twin"` or the directory of a saved surrogate (loaded with
-/// the GIL released). A missing directory is a `FileNotFoundError`, a bad model a `ValueError`.
+/// Resolve the `dynamics` argument: `"twin"`, `"twin:PLANT.toml"` (a plant: a TOML file of the
+/// twin's fields; `twin_config` must then be left out) or the directory of a saved surrogate
+/// (loaded with the GIL released). A missing directory or plant file is a `FileNotFoundError`,
+/// a bad model or plant file a `ValueError` naming the file and the field.
 pub fn source(
     py: Python<'_>,
     dynamics: &str,
     twin_config_json: Option<&str>,
 ) -> PyResult<DynamicsSource> {
     let cfg = twin_config(twin_config_json)?;
-    if dynamics != "twin" && !Path::new(dynamics).is_dir() {
+    if let Some(plant) = dynamics.strip_prefix("twin:") {
+        if twin_config_json.is_some() {
+            return Err(PyValueError::new_err(format!(
+                "dynamics = {dynamics:?} names a plant file: give its parameters there, not in \
+                 twin_config"
+            )));
+        }
+        if !Path::new(plant).is_file() {
+            return Err(PyFileNotFoundError::new_err(format!(
+                "dynamics = {dynamics:?}: plant file {plant}: no such file"
+            )));
+        }
+    } else if dynamics != "twin" && !Path::new(dynamics).is_dir() {
         return Err(PyFileNotFoundError::new_err(format!(
-            "dynamics = {dynamics:?}: expected \"twin\" or the directory of a saved LSTM surrogate \
+            "dynamics = {dynamics:?}: expected \"twin\", \"twin:PLANT.toml\" or the directory of a saved LSTM surrogate \
              (surrogate.safetensors + surrogate.json), and no such directory exists"
         )));
     }

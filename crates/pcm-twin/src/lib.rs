@@ -9,6 +9,9 @@
 //!    ([`mechanics`]: Tondu–Lopez muscles, backbone stiffness, D q̇ = Q − ∇U, linearly implicit);
 //! 4. the tip follows from the PCC kinematics ([`kinematics`]) plus seeded camera noise.
 //!
+//! [`Twin::shape`] and [`TwinConfig::static_shape`] give the backbone and muscle lines for
+//! drawing ([`shape`]).
+//!
 //! Substep lengths are fixed when the twin is built: one substep covers the delay, the rest of
 //! the period is split into ⌈(dt − delay)/substep_s⌉ equal substeps.
 
@@ -19,6 +22,7 @@ pub mod ik;
 pub mod kinematics;
 pub mod mechanics;
 pub mod pneumatics;
+pub mod shape;
 
 use kinematics::SectionQ;
 use mechanics::SectionMechanics;
@@ -31,9 +35,42 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
+pub use shape::{arm_shape, ArmShape, DEFAULT_SHAPE_POINTS};
+use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 /// Every parameter of the twin, with the defaults of SPEC §3. Units are in the field names.
+///
+/// A plant (a lab arm that is not the default twin, SPEC §13) is a TOML file of these fields:
+/// any subset, the rest default; unknown keys and out-of-range values are errors
+/// ([`TwinConfig::load`], [`TwinFileError`]). [`TwinConfig::validate`] enforces these ranges:
+///
+/// | field | default | valid range |
+/// |---|---|---|
+/// | `dt_s` | 0.1 | 0.0001 < dt_s ≤ 10 |
+/// | `substep_s` | 0.02 | 0.00001 < substep_s ≤ dt_s |
+/// | `p_max_kpa` | 600 | 0 < p_max_kpa ≤ 1000 |
+/// | `section_length_mm` | 415 | 10 < section_length_mm < 5000 |
+/// | `radius_mm` | 37.5 | 1 < radius_mm < 500 |
+/// | `muscle_radius_mm` | 8 | 0.1 < muscle_radius_mm < 100 |
+/// | `braid_angle_deg` | 25 | 5 < braid_angle_deg < 54 |
+/// | `contraction_k` | 1.45 | 1 ≤ contraction_k < 3 |
+/// | `muscle_gain` | 1 | 0 < muscle_gain < 10 |
+/// | `axial_stiffness_n_per_m` | 4000 | 0 < axial_stiffness_n_per_m ≤ 1e6 |
+/// | `bending_stiffness_nm2` | 5 | 0 < bending_stiffness_nm2 ≤ 1000 |
+/// | `bending_damping_ns_per_m` | 100 | 0 < bending_damping_ns_per_m ≤ 1e6 |
+/// | `axial_damping_ns_per_m` | 100 | 0 < axial_damping_ns_per_m ≤ 1e6 |
+/// | `delay_s` | 0.01 | 0 ≤ delay_s < dt_s |
+/// | `tau_fill_s` | 0.1 | 0 ≤ tau_fill_s ≤ 100 |
+/// | `tau_exhaust_s` | 0.2 | 0 ≤ tau_exhaust_s ≤ 100 |
+/// | `hysteresis_kpa` | 15 | 0 ≤ hysteresis_kpa ≤ p_max_kpa/4 |
+/// | `hysteresis_width_kpa` | 30 | 2·hysteresis_kpa ≤ hysteresis_width_kpa ≤ p_max_kpa |
+/// | `noise_mm` | 0.5 | 0 ≤ noise_mm ≤ 100 |
+///
+/// Every value must also be finite. SPEC §3's task-to-task variation knobs map onto fields:
+/// stiffness → `bending_stiffness_nm2` (and `axial_stiffness_n_per_m`), lags → `delay_s`,
+/// `tau_fill_s`, `tau_exhaust_s`, hysteresis → `hysteresis_kpa`, `hysteresis_width_kpa`, muscle
+/// gain → `muscle_gain`. A payload has no field: the twin's mechanics have no gravity term.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TwinConfig {
@@ -115,7 +152,72 @@ pub struct TwinConfigError {
     pub expected: &'static str,
 }
 
+/// A plant file (a TOML file of [`TwinConfig`]'s fields) that cannot be used; every variant
+/// names the file.
+#[derive(Debug, Error)]
+pub enum TwinFileError {
+    /// The file cannot be read (missing, unreadable).
+    #[error("plant file {}: cannot read it: {error}", path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        error: std::io::Error,
+    },
+    /// The file is not TOML of `TwinConfig`'s fields: bad syntax, an unknown key (the message
+    /// names it and lists the valid ones) or a value of the wrong type.
+    #[error("plant file {}: {message}", path.display())]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message (with the line and the key).
+        message: String,
+    },
+    /// A value is out of its range (see [`TwinConfig`]).
+    #[error("plant file {}: {error}", path.display())]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The field, its value and its range.
+        error: TwinConfigError,
+    },
+}
+
+impl TwinFileError {
+    /// The plant file the error is about.
+    pub fn path(&self) -> &Path {
+        match self {
+            Self::Read { path, .. } | Self::Parse { path, .. } | Self::Invalid { path, .. } => path,
+        }
+    }
+}
+
 impl TwinConfig {
+    /// Load a plant file: TOML of any subset of the fields (the rest default), validated.
+    /// Errors name the file, and the key or field (see [`TwinFileError`]).
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, TwinFileError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|error| TwinFileError::Read {
+            path: path.to_path_buf(),
+            error,
+        })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parse and validate the text of a plant file; `path` is only used in the errors.
+    pub fn from_toml_str(text: &str, path: impl AsRef<Path>) -> Result<Self, TwinFileError> {
+        let path = path.as_ref();
+        let cfg: Self = toml::from_str(text).map_err(|e| TwinFileError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        cfg.validate().map_err(|error| TwinFileError::Invalid {
+            path: path.to_path_buf(),
+            error,
+        })?;
+        Ok(cfg)
+    }
+
     /// Check every field; the error names the field, its value and the valid range.
     pub fn validate(&self) -> Result<(), TwinConfigError> {
         let check = |field: &'static str, value: f64, ok: bool, expected: &'static str| {
@@ -186,26 +288,26 @@ impl TwinConfig {
         check(
             "axial_stiffness_n_per_m",
             self.axial_stiffness_n_per_m,
-            self.axial_stiffness_n_per_m > 0.0,
-            "axial_stiffness_n_per_m > 0",
+            self.axial_stiffness_n_per_m > 0.0 && self.axial_stiffness_n_per_m <= 1e6,
+            "0 < axial_stiffness_n_per_m <= 1e6",
         )?;
         check(
             "bending_stiffness_nm2",
             self.bending_stiffness_nm2,
-            self.bending_stiffness_nm2 > 0.0,
-            "bending_stiffness_nm2 > 0",
+            self.bending_stiffness_nm2 > 0.0 && self.bending_stiffness_nm2 <= 1000.0,
+            "0 < bending_stiffness_nm2 <= 1000",
         )?;
         check(
             "bending_damping_ns_per_m",
             self.bending_damping_ns_per_m,
-            self.bending_damping_ns_per_m > 0.0,
-            "bending_damping_ns_per_m > 0",
+            self.bending_damping_ns_per_m > 0.0 && self.bending_damping_ns_per_m <= 1e6,
+            "0 < bending_damping_ns_per_m <= 1e6",
         )?;
         check(
             "axial_damping_ns_per_m",
             self.axial_damping_ns_per_m,
-            self.axial_damping_ns_per_m > 0.0,
-            "axial_damping_ns_per_m > 0",
+            self.axial_damping_ns_per_m > 0.0 && self.axial_damping_ns_per_m <= 1e6,
+            "0 < axial_damping_ns_per_m <= 1e6",
         )?;
         check(
             "delay_s",

@@ -254,3 +254,74 @@ fn bad_config_values_name_the_field() {
     let unknown = toml::from_str::<TwinConfig>("p_max_kpa = 500\nbogus = 1\n").unwrap_err();
     assert!(unknown.to_string().contains("bogus"), "{unknown}");
 }
+
+#[test]
+fn plant_files_name_the_file_and_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("missing.toml");
+    let err = TwinConfig::load(&missing).unwrap_err();
+    assert!(matches!(err, TwinFileError::Read { .. }), "{err}");
+    assert!(err.to_string().contains("missing.toml"), "{err}");
+    assert_eq!(err.path(), missing);
+
+    let bad_key = dir.path().join("bad-key.toml");
+    std::fs::write(&bad_key, "bending_stiffness_nm2 = 6.0\nstiffnes = 1\n").unwrap();
+    let err = TwinConfig::load(&bad_key).unwrap_err().to_string();
+    assert!(
+        err.contains("bad-key.toml") && err.contains("stiffnes"),
+        "{err}"
+    );
+
+    let bad_type = dir.path().join("bad-type.toml");
+    std::fs::write(&bad_type, "muscle_gain = \"strong\"\n").unwrap();
+    let err = TwinConfig::load(&bad_type).unwrap_err().to_string();
+    assert!(
+        err.contains("bad-type.toml") && err.contains("muscle_gain"),
+        "{err}"
+    );
+
+    let out_of_range = dir.path().join("range.toml");
+    std::fs::write(&out_of_range, "# a plant\nmuscle_gain = 20\n").unwrap();
+    let err = TwinConfig::load(&out_of_range).unwrap_err();
+    match &err {
+        TwinFileError::Invalid { error, .. } => assert_eq!(error.field, "muscle_gain"),
+        other => panic!("expected Invalid, got {other}"),
+    }
+    let msg = err.to_string();
+    assert!(
+        msg.contains("range.toml") && msg.contains("0 < muscle_gain < 10"),
+        "{msg}"
+    );
+
+    // Any subset; the rest default.
+    let cfg = TwinConfig::from_toml_str("bending_stiffness_nm2 = 6.5\n", "x.toml").unwrap();
+    assert_eq!(
+        cfg,
+        TwinConfig {
+            bending_stiffness_nm2: 6.5,
+            ..TwinConfig::default()
+        }
+    );
+    assert_eq!(
+        TwinConfig::from_toml_str("", "empty.toml").unwrap(),
+        TwinConfig::default()
+    );
+}
+
+/// Every field has a bounded range: a huge or a negative value is refused, naming that field.
+#[test]
+fn every_field_has_a_bounded_range() {
+    let table = toml::Table::try_from(TwinConfig::default()).unwrap();
+    assert_eq!(table.len(), 19);
+    for key in table.keys() {
+        for v in [1e12, -1e12] {
+            let text = format!("{key} = {v:e}\n");
+            match TwinConfig::from_toml_str(&text, "p.toml") {
+                Err(TwinFileError::Invalid { error, .. }) => {
+                    assert_eq!(error.field, key.as_str(), "{text}")
+                }
+                other => panic!("{text}: expected an Invalid error, got {other:?}"),
+            }
+        }
+    }
+}

@@ -2,6 +2,7 @@
 
 use super::session::{configure_and_arm, finish, open};
 use super::Common;
+use crate::cmd::scene::SceneWatched;
 use anyhow::{bail, Context};
 use pcm_env::{EnvConfig, ReachEnv, Task};
 use pcm_hw::watched::Watched;
@@ -39,6 +40,10 @@ pub struct Args {
     /// is refused before the arm is touched, with the nearest reachable point and its distance).
     #[arg(long)]
     allow_unreachable: bool,
+    /// The plant that models this arm, for judging reachability: a TOML file of the twin's
+    /// fields (e.g. arms/stiff.toml) [default: the default twin].
+    #[arg(long, value_name = "FILE.toml")]
+    twin: Option<PathBuf>,
     /// Number of episodes.
     #[arg(long, default_value_t = 1)]
     episodes: u64,
@@ -66,11 +71,11 @@ pub fn env_config(meta: &pcm_maml::checkpoint::PolicyMeta) -> anyhow::Result<Env
 
 /// Run `pcm run-hw control`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    crate::cmd::check_target(
-        &args.target,
-        &pcm_twin::TwinConfig::default(),
-        args.allow_unreachable,
-    )?;
+    let twin = match &args.twin {
+        Some(p) => pcm_twin::TwinConfig::load(p)?,
+        None => pcm_twin::TwinConfig::default(),
+    };
+    crate::cmd::check_target(&args.target, &twin, args.allow_unreachable)?;
     let (pol, meta) = pcm_maml::checkpoint::load(&args.policy)
         .with_context(|| format!("loading the policy {}", args.policy.display()))?;
     let env_cfg = env_config(&meta)?;
@@ -80,8 +85,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(log) = dev.logger() {
         log.target(t, &TargetMsg::new(args.target))?;
     }
-    // The keeper vents the arm if this loop stalls between two steps.
-    let mut env = ReachEnv::new(Watched::new(dev)?, env_cfg, Task::new(args.target))?;
+    // The keeper vents the arm if this loop stalls between two steps. The log gets the arm's
+    // scene: the twin's static shape for the applied set-points, the measured tip, the target.
+    let arm = SceneWatched::new(Watched::new(dev)?, twin, args.target);
+    let mut env = ReachEnv::new(arm, env_cfg, Task::new(args.target))?;
     let mut summaries = Vec::new();
     let mut failure = None;
     'episodes: for ep in 0..args.episodes {
@@ -134,6 +141,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let dev = env
         .into_dynamics()
+        .into_watched()
         .into_inner()
         .context("the device handle was shared")?;
     finish(dev)?;

@@ -1,10 +1,11 @@
 //! `pcm run-hw emulate`: the register map of a hardware config on a pseudo-terminal, backed by
-//! the twin, with the tip streamed as UDP tracker datagrams and optional fault injection.
+//! the twin (or the plant of `--twin FILE.toml`), with the tip streamed as UDP tracker
+//! datagrams and optional fault injection.
 
 use super::session::{load_config, log_path};
 use super::Common;
 use anyhow::Context;
-use pcm_emu::{twin_for, Emulator, Faults};
+use pcm_emu::{twin_for_plant, Emulator, Faults};
 use pcm_hw::rtu::ExceptionCode;
 use pcm_log::{secs_to_ns, CommandMsg, Logger, LoggerOptions, SafetyKind, SafetyMsg};
 use std::io::Write;
@@ -20,6 +21,11 @@ pub struct Args {
     /// Send tracker datagrams to 127.0.0.1:P [default: the config's tracker.bind].
     #[arg(long, value_name = "P")]
     tracker_port: Option<u16>,
+    /// The plant to serve: a TOML file of the twin's fields (e.g. arms/stiff.toml) [default: the
+    /// default twin]. Its physics run with the hardware config's control period and p_max; a
+    /// plant that sets `dt_s` or `p_max_kpa` to another value than the config's is an error.
+    #[arg(long, value_name = "FILE.toml")]
+    twin: Option<PathBuf>,
     /// Seed of the twin's camera noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -106,7 +112,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let target: Option<SocketAddr> = args
         .tracker_port
         .map(|p| SocketAddr::from(([127, 0, 0, 1], p)));
-    let twin = twin_for(&cfg).context("twin for the emulator")?;
+    let plant = match &args.twin {
+        Some(p) => pcm_twin::TwinConfig::load(p)?,
+        None => pcm_twin::TwinConfig::default(),
+    };
+    let twin = twin_for_plant(&cfg, &plant).with_context(|| match &args.twin {
+        Some(p) => format!("the plant {} for the emulator", p.display()),
+        None => "twin for the emulator".to_string(),
+    })?;
     let path = log_path(&args.common, "emulate");
     let mut log = Logger::create(
         &path,
@@ -114,6 +127,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     )
     .with_context(|| format!("cannot create the log {}", path.display()))?;
     let stop = pcm_signal::install()?;
+    // The log's scene: the emulated plant's static shape for the received set-points.
+    let shape_model = twin.config().clone();
+    let mut trail = pcm_log::Trail::default();
     let emu = Emulator::start(&cfg, twin, args.seed, target)?;
     let mut record = match &args.record {
         Some(p) => Some(std::io::BufWriter::new(
@@ -156,6 +172,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         for f in &frames[seen..] {
             let kpa = f.registers.map(|c| sc.decode(c));
             log.command(secs_to_ns(f.t_s), &CommandMsg::unfiltered(kpa))?;
+            if (seen + 1).is_multiple_of(EMU_SCENE_EVERY) {
+                let shape = shape_model.static_shape(&kpa, crate::cmd::scene::SCENE_POINTS);
+                trail.push(shape.tip());
+                crate::cmd::scene::log_shape(
+                    &mut log,
+                    secs_to_ns(f.t_s),
+                    &shape,
+                    None,
+                    &trail,
+                    EMU_SCENE_SHAPE,
+                    EMU_SCENE_TRAIL,
+                )?;
+            }
+            seen += 1;
             if let Some(w) = record.as_mut() {
                 writeln!(
                     w,
@@ -164,7 +194,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 )?;
             }
         }
-        seen = frames.len();
+        debug_assert_eq!(seen, frames.len());
         if let Some(w) = record.as_mut() {
             w.flush()?;
         }
@@ -188,3 +218,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// Set-point frames per scene frame in the emulator's log (frames arrive at the control rate).
+const EMU_SCENE_EVERY: usize = 5;
+/// The `shape` metadata of the emulator's scene.
+const EMU_SCENE_SHAPE: &str = "emulated plant's static model for the received set-points";
+/// The `trail` metadata of the emulator's scene.
+const EMU_SCENE_TRAIL: &str = "static-model tip of the received set-points";

@@ -7,6 +7,7 @@
 use super::control::{env_config, parse_target};
 use super::session::{configure_and_arm, open};
 use super::Common;
+use crate::cmd::scene::SceneWatched;
 use anyhow::{bail, Context};
 use pcm_env::ParBatch;
 use pcm_env::{Task, VecEnv};
@@ -32,6 +33,10 @@ pub struct Args {
     /// is refused before the arm is touched, with the nearest reachable point and its distance).
     #[arg(long)]
     allow_unreachable: bool,
+    /// The plant that models this arm, for judging reachability: a TOML file of the twin's
+    /// fields (e.g. arms/stiff.toml) [default: the default twin].
+    #[arg(long, value_name = "FILE.toml")]
+    twin: Option<PathBuf>,
     /// Directory for the fine-tuned policy.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -56,11 +61,11 @@ pub struct Args {
 
 /// Run `pcm run-hw finetune`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    crate::cmd::check_target(
-        &args.target,
-        &pcm_twin::TwinConfig::default(),
-        args.allow_unreachable,
-    )?;
+    let twin = match &args.twin {
+        Some(p) => pcm_twin::TwinConfig::load(p)?,
+        None => pcm_twin::TwinConfig::default(),
+    };
+    crate::cmd::check_target(&args.target, &twin, args.allow_unreachable)?;
     let mut cfg: AdaptConfig = match &args.adapt {
         Some(p) => crate::config::load_toml(p)?,
         None => AdaptConfig {
@@ -94,12 +99,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(log) = dev.logger() {
         log.target(t, &TargetMsg::new(args.target))?;
     }
+    // The log gets the arm's scene: the twin's static shape for the applied set-points, the
+    // measured tip, the target.
     let arms = ParBatch {
-        arms: vec![Watched::new(dev)?],
+        arms: vec![SceneWatched::new(Watched::new(dev)?, twin, args.target)],
     };
     let mut env = VecEnv::new(arms, env_cfg, &[Task::new(args.target)])?;
     let dev_log =
-        |env: &VecEnv<ParBatch<Watched>>,
+        |env: &VecEnv<ParBatch<SceneWatched>>,
          f: &mut dyn FnMut(&mut pcm_log::Logger, u64) -> Result<(), pcm_log::LogError>| {
             env.dynamics().arms[0].with(|d| {
                 let t = d.t_ns();

@@ -29,7 +29,9 @@ def _dynamics_arg(dynamics: str | os.PathLike[str]) -> str:
     if isinstance(dynamics, os.PathLike):
         return os.fspath(dynamics)
     if not isinstance(dynamics, str):
-        raise TypeError(f"dynamics must be 'twin' or a model directory, got {type(dynamics).__name__}")
+        raise TypeError(
+            f"dynamics must be 'twin', 'twin:PLANT.toml' or a model directory, got {type(dynamics).__name__}"
+        )
     return dynamics
 
 
@@ -66,7 +68,9 @@ class ReachEnv(gym.Env[np.ndarray, np.ndarray]):
     (kPa) is given; ``options["target"]`` (mm) changes the target.
 
     Args:
-        dynamics: ``"twin"`` (the physics twin) or the directory of a saved LSTM surrogate.
+        dynamics: ``"twin"`` (the physics twin), ``"twin:PLANT.toml"`` (a plant: a TOML file of
+            TwinConfig fields, e.g. ``"twin:arms/stiff.toml"``) or the directory of a saved LSTM
+            surrogate.
         target: target x* in mm; default: the paper's task 1, (0, 80, 740).
         task_seed: draw the target from the task distribution with this seed instead.
         obs_mode: ``"pressures"``, ``"pressures_position"`` or ``"goal"``.
