@@ -318,3 +318,91 @@ fn sigkilled_writer_leaves_a_recoverable_file() {
         .assert()
         .failure();
 }
+
+/// `pcm adapt` on the twin writes the arm's scene; `pcm inspect --scene` renders it at one time
+/// and at a strip of times into non-empty PNGs, and refuses a bad `--at` clearly.
+#[test]
+fn scene_renders_to_png_and_bad_times_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let log = d.join("adapt.mcap");
+    pcm()
+        .args([
+            "adapt",
+            "--init",
+            "random",
+            "--target",
+            "0,80,740",
+            "--updates",
+            "1",
+        ])
+        .arg("--log")
+        .arg(&log)
+        .assert()
+        .success();
+    let summary = stdout_of(pcm().arg("inspect").arg(&log));
+    assert!(
+        summary.contains("/scene") && summary.contains("foxglove.SceneUpdate"),
+        "{summary}"
+    );
+    assert!(
+        summary.contains("/tf") && summary.contains("foxglove.FrameTransform"),
+        "{summary}"
+    );
+    for (name, at) in [
+        ("last.png", None),
+        ("one.png", Some("0.5")),
+        ("strip.png", Some("0,0.3,0.6")),
+    ] {
+        let png = d.join(name);
+        let mut cmd = pcm();
+        cmd.arg("inspect")
+            .arg(&log)
+            .arg("--scene")
+            .arg("-o")
+            .arg(&png);
+        if let Some(at) = at {
+            cmd.args(["--at", at]);
+        }
+        cmd.assert().success();
+        let bytes = std::fs::read(&png).unwrap();
+        assert!(bytes.len() > 10_000, "{name}: {} bytes", bytes.len());
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{name} is not a PNG");
+    }
+    // A strip is wider than one frame.
+    let w = |name: &str| {
+        let b = std::fs::read(d.join(name)).unwrap();
+        u32::from_be_bytes([b[16], b[17], b[18], b[19]])
+    };
+    assert_eq!(w("strip.png"), 3 * w("one.png"));
+    for (at, want) in [
+        ("abc", "\"abc\" is not a time"),
+        ("0.1,-1", "\"-1\" is not a time"),
+        ("NaN", "\"NaN\" is not a time"),
+        ("1e9", "after the log's end"),
+    ] {
+        let out = pcm()
+            .arg("inspect")
+            .arg(&log)
+            .args(["--scene", "-o"])
+            .arg(d.join("bad.png"))
+            .args(["--at", at])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "--at {at} succeeded");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(want), "--at {at}: {err}");
+    }
+    assert!(!d.join("bad.png").exists(), "a failed render left a file");
+    // A log without a scene.
+    let plain = sample(d, Compression::Zstd);
+    let out = pcm()
+        .arg("inspect")
+        .arg(&plain)
+        .args(["--scene", "-o"])
+        .arg(d.join("none.png"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/scene"));
+}

@@ -350,8 +350,10 @@ fn demo_writes_the_run_directory() {
             "--train-on",
             "twin",
             "--iterations",
-            "1",
+            "2",
             "--updates",
+            "2",
+            "--held-out",
             "2",
             "--quiet",
             "--out",
@@ -363,7 +365,6 @@ fn demo_writes_the_run_directory() {
         "summary.md",
         "summary.json",
         "fig_return_task1.svg",
-        "fig_position_task2.svg",
         "fig_error_task1.svg",
         "adapt-task2-random.mcap",
         "meta/policy.safetensors",
@@ -378,4 +379,55 @@ fn demo_writes_the_run_directory() {
     assert!(svg.contains("<svg") && svg.contains("MAML init"));
     let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
     assert!(md.contains("| task1 (0, 80, 740) | maml |"), "{md}");
+    assert_eq!(s["held_out"]["targets_mm"].as_array().unwrap().len(), 2);
+    for stem in [
+        "fig_adaptation",
+        "fig_meta_training",
+        "fig_return_task1",
+        "fig_return_task2",
+        "fig_error_task1",
+        "fig_error_task2",
+        "fig_arm_task1",
+        "fig_arm_task2",
+    ] {
+        let svg = std::fs::read_to_string(dir.join(format!("{stem}.svg"))).unwrap();
+        assert!(svg.contains("<svg"), "{stem}");
+        let coloured = coloured_pixels(&dir.join(format!("{stem}.png")));
+        assert!(
+            coloured > 300,
+            "{stem}.png: {coloured} coloured pixels in the plot area"
+        );
+    }
+    for stem in ["fig_adaptation", "fig_return_task1", "fig_error_task2"] {
+        let svg = std::fs::read_to_string(dir.join(format!("{stem}.svg"))).unwrap();
+        assert!(
+            svg.contains("MAML") && svg.contains("random"),
+            "{stem}.svg legend"
+        );
+    }
+    let svg = std::fs::read_to_string(dir.join("fig_arm_task1.svg")).unwrap();
+    assert!(svg.contains("before adaptation") && svg.contains("target"));
+}
+
+/// Pixels inside the central 70 % × 70 % of a PNG (the plot areas) that are clearly coloured
+/// (not white, grey or black: the mesh, frame and text are all grey levels), i.e. data.
+fn coloured_pixels(path: &Path) -> usize {
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    let ch = info.color_type.samples();
+    assert!(ch >= 3, "{}: {:?}", path.display(), info.color_type);
+    let (w, h) = (info.width as usize, info.height as usize);
+    let mut n = 0;
+    for y in h * 15 / 100..h * 85 / 100 {
+        for x in w * 15 / 100..w * 85 / 100 {
+            let p = &buf[(y * w + x) * ch..(y * w + x) * ch + 3];
+            let (lo, hi) = (p.iter().min().unwrap(), p.iter().max().unwrap());
+            if hi - lo > 40 {
+                n += 1;
+            }
+        }
+    }
+    n
 }

@@ -194,6 +194,31 @@ fn wait_for_vented(record: &Path) {
     }
 }
 
+/// A small policy saved as pcm-maml writes policies (into `dir/policy`) whose mean action is
+/// +0.3 on every channel whatever it observes: +30 kPa a step (Δu_max 100 kPa), so every
+/// episode pressurises the arm from its first step. (A fresh policy observing zero pressures
+/// would command nothing, and the limit checks would check nothing.)
+fn save_pressurising_policy(dir: &Path) -> pcm_maml::GaussianMlp<f32> {
+    let arch = pcm_maml::Arch {
+        obs_dim: 6,
+        hidden: vec![8],
+        act_dim: 6,
+    };
+    let mut pol = pcm_maml::GaussianMlp::<f32>::init(arch.clone(), -1.0, 5).unwrap();
+    for (name, off, shape) in pol.blocks() {
+        let n: usize = shape.iter().product();
+        let v = match name.as_str() {
+            "layers.1.weight" => 0.0,
+            "layers.1.bias" => 0.3,
+            _ => continue,
+        };
+        pol.params_mut()[off..off + n].fill(v);
+    }
+    let meta = pcm_maml::checkpoint::PolicyMeta::new(arch, 0, 5, serde_json::Value::Null);
+    pcm_maml::checkpoint::save(&dir.join("policy"), &pol, &meta).unwrap();
+    pol
+}
+
 #[test]
 fn check_babble_and_control_against_the_emulator() {
     let dir = tempfile::tempdir().unwrap();
@@ -292,23 +317,7 @@ fn check_babble_and_control_against_the_emulator() {
         "{w} vs {v}"
     );
 
-    // A small random policy, saved as pcm-maml writes policies.
-    let arch = pcm_maml::Arch {
-        obs_dim: 6,
-        hidden: vec![8],
-        act_dim: 6,
-    };
-    // Its output bias is +0.3 (+30 kPa a step): a fresh policy observing zero pressures would
-    // command nothing, and the limit checks below would check nothing.
-    let mut pol = pcm_maml::GaussianMlp::<f32>::init(arch.clone(), -1.0, 5).unwrap();
-    for (name, off, shape) in pol.blocks() {
-        if name == "layers.1.bias" {
-            let n: usize = shape.iter().product();
-            pol.params_mut()[off..off + n].fill(0.3);
-        }
-    }
-    let meta = pcm_maml::checkpoint::PolicyMeta::new(arch, 0, 5, serde_json::Value::Null);
-    pcm_maml::checkpoint::save(&d.join("policy"), &pol, &meta).unwrap();
+    let pol = save_pressurising_policy(d);
     wait_for_vented(&emu.record); // the babbling run has ended and its frames are all recorded
     let before_control = check_record(&emu.record).len();
     let out = run_hw(
@@ -382,6 +391,46 @@ fn check_babble_and_control_against_the_emulator() {
         ls.iter().all(|&l| (l - want).abs() < 1e-6),
         "{ls:?} vs {want}"
     );
+
+    // Both logs carry the arm's scene: the twin's static shape for the applied set-points every
+    // control period, the measured tip's trail and the target, in metres.
+    for log in ["c.mcap", "f.mcap"] {
+        let file = pcm_log::LogFile::open(d.join(log)).unwrap();
+        let mut scenes = 0;
+        for m in file.messages() {
+            let m = m.unwrap();
+            if m.topic() != "/scene" {
+                continue;
+            }
+            let u: pcm_log::SceneUpdate = serde_json::from_value(m.json().unwrap()).unwrap();
+            let s2 = u.entity("section2").unwrap();
+            assert_eq!(
+                s2.meta("shape"),
+                Some("twin static model for the applied pressures")
+            );
+            let tip = s2.lines[0].points.last().unwrap();
+            assert!(tip.z > 0.5 && tip.z < 0.9, "{log}: tip {tip:?}");
+            let target = &u.entity("target").unwrap().spheres[0].pose.position;
+            assert!((target.y - 0.08).abs() < 1e-9, "{log}: {target:?}");
+            scenes += 1;
+        }
+        assert!(scenes >= 10, "{log}: {scenes} scenes");
+    }
+    // The emulator's log (still being written: read up to its last flush) draws the plant's
+    // static shape for the set-points it received.
+    let emu_log = pcm_log::LogFile::open(d.join("emu.mcap")).unwrap();
+    let emu_scenes = emu_log
+        .messages()
+        .map_while(Result::ok)
+        .filter(|m| m.topic() == "/scene")
+        .map(|m| serde_json::from_value::<pcm_log::SceneUpdate>(m.json().unwrap()).unwrap())
+        .filter(|u| {
+            u.entity("section1")
+                .and_then(|e| e.meta("shape"))
+                .is_some_and(|s| s.starts_with("emulated plant's static model"))
+        })
+        .count();
+    assert!(emu_scenes >= 5, "{emu_scenes} scenes in the emulator's log");
 
     // Every run ended vented; nothing out of bounds was ever written.
     wait_for_vented(&emu.record);
@@ -581,25 +630,7 @@ fn interrupt_control(signals: &[&str]) -> Stopped {
     let d = dir.path();
     let cfg = write_config_without_module_watchdog(d);
     let emu = start_emulator(d, &cfg, &["--delay-ms", SLOW_MODULE_MS]);
-    let arch = pcm_maml::Arch {
-        obs_dim: 6,
-        hidden: vec![8],
-        act_dim: 6,
-    };
-    // Mean action +0.3 on every channel whatever it observes: +30 kPa a step (Δu_max 100 kPa),
-    // so every episode pressurises the arm from its first step.
-    let mut pol = pcm_maml::GaussianMlp::<f32>::init(arch.clone(), -1.0, 5).unwrap();
-    for (name, off, shape) in pol.blocks() {
-        let n: usize = shape.iter().product();
-        let v = match name.as_str() {
-            "layers.1.weight" => 0.0,
-            "layers.1.bias" => 0.3,
-            _ => continue,
-        };
-        pol.params_mut()[off..off + n].fill(v);
-    }
-    let meta = pcm_maml::checkpoint::PolicyMeta::new(arch, 0, 5, serde_json::Value::Null);
-    pcm_maml::checkpoint::save(&d.join("policy"), &pol, &meta).unwrap();
+    save_pressurising_policy(d);
     let err_path = d.join("control.stderr");
     let mut child = std::process::Command::new(pcm_bin())
         .current_dir(d)

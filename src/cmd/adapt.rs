@@ -27,7 +27,8 @@ pub struct Args {
     /// Number of adaptation updates (overrides the config file).
     #[arg(long)]
     pub updates: Option<usize>,
-    /// Dynamics to adapt on: `twin`, or the directory of a trained LSTM surrogate.
+    /// Dynamics to adapt on: `twin`, `twin:PLANT.toml` (a plant: a TOML file of the twin's
+    /// fields, e.g. arms/stiff.toml), or the directory of a trained LSTM surrogate.
     #[arg(long, default_value = "twin")]
     pub dynamics: String,
     /// Adaptation settings (TOML; every key optional, see `AdaptConfig`).
@@ -112,11 +113,74 @@ pub fn adapt_on(
     Ok(pcm_maml::adapt(pol, &mut env, &mut eval, cfg, on_update)?)
 }
 
-/// Write the adaptation log: per-update metrics, the target, the final evaluation episode.
-pub fn write_log(
+/// The arm's shape through the final evaluation episode: the state after the reset, then after
+/// each step, and what the shapes are (see [`super::scene`]).
+#[derive(Debug, Clone)]
+pub struct EpisodeScene {
+    /// H + 1 shapes: reset, then after steps 1..=H.
+    pub shapes: Vec<pcm_twin::ArmShape>,
+    /// The `shape` metadata.
+    pub what: &'static str,
+}
+
+/// Replay the final evaluation episode of `pol` (the adapted policy; mean actions, the same
+/// seed as [`pcm_maml::adapt()`]'s evaluation) and record the arm's shape at every state: on the
+/// twin its own noise-free state (the commands re-run on a twin reset with the episode's seed:
+/// the same positions), on a surrogate the twin's static solution for the commanded pressures.
+pub fn final_episode_scene(
+    backend: &DynamicsSource,
+    pol: &GaussianMlp<f32>,
+    env_cfg: EnvConfig,
+    target: [f64; 3],
+    cfg: &AdaptConfig,
+) -> anyhow::Result<EpisodeScene> {
+    use pcm_core::Dynamics;
+    let n = super::scene::SCENE_POINTS;
+    let mut eval = VecEnv::new(backend.batch(1)?, env_cfg, &[Task::new(target)])?;
+    let seed = pcm_maml::rollout::derive_seed(cfg.seed, &[u64::MAX]);
+    let r = pcm_maml::rollout(&mut eval, pol, seed, pcm_maml::ActionMode::Mean)?;
+    let h = r.horizon;
+    let commands = &r.commands[..h];
+    let positions = &r.positions[..h];
+    let ws = backend.workspace();
+    if backend.surrogate_dir().is_some() {
+        let mut shapes = vec![ws.static_shape(&[0.0; 6], n)];
+        shapes.extend(commands.iter().map(|c| ws.static_shape(c, n)));
+        return Ok(EpisodeScene {
+            shapes,
+            what: super::scene::STATIC_COMMANDED,
+        });
+    }
+    let mut twin = pcm_twin::Twin::new(ws.clone())?;
+    twin.reset(&[0.0; 6], eval.episode_seeds()[0])?;
+    let mut shapes = vec![twin.shape(n)];
+    for (k, c) in commands.iter().enumerate() {
+        let p = twin.step(c)?;
+        let d = (0..3)
+            .map(|i| (p[i] - positions[k][i]).abs())
+            .fold(0.0, f64::max);
+        if d > 1e-6 {
+            eprintln!(
+                "warning: the scene's replay of the evaluation episode differs from it by {d:.3} mm at step {}",
+                k + 1
+            );
+        }
+        shapes.push(twin.shape(n));
+    }
+    Ok(EpisodeScene {
+        shapes,
+        what: super::scene::TWIN_STATE,
+    })
+}
+
+/// Write the adaptation log: per-update metrics, the target, the final evaluation episode, and
+/// (given `scene`) the arm's scene (`/scene`, `/tf`) through that episode: at its start (the
+/// reset) and at each step, with the measured tip as the trail.
+pub fn write_log_with_scene(
     path: &Path,
     summary: &AdaptSummary,
     meta: &[(&str, String)],
+    scene: Option<&EpisodeScene>,
 ) -> anyhow::Result<()> {
     let mut opts = pcm_log::LoggerOptions::default().with_metadata("command", "adapt");
     for (k, v) in meta {
@@ -143,12 +207,34 @@ pub fn write_log(
         )?;
     }
     let t_end = pcm_log::secs_to_ns(summary.wall_s);
+    let mut trail = pcm_log::Trail::default();
+    let draw = |log: &mut pcm_log::Logger, t, k: usize, trail: &pcm_log::Trail| match scene
+        .and_then(|s| s.shapes.get(k).map(|shape| (s, shape)))
+    {
+        Some((s, shape)) => super::scene::log_shape(
+            log,
+            t,
+            shape,
+            Some(summary.target),
+            trail,
+            s.what,
+            if s.what == super::scene::STATIC_COMMANDED {
+                super::scene::SURROGATE_TIP
+            } else {
+                super::scene::MEASURED_TIP
+            },
+        ),
+        None => Ok(()),
+    };
+    draw(&mut log, t_end, 0, &trail)?;
     for (k, p) in summary.final_positions.iter().enumerate() {
         let t = t_end + pcm_log::secs_to_ns(0.1 * (k + 1) as f64);
         log.position(
             t,
             &pcm_log::PositionMsg::new(*p, pcm_log::PositionSource::Twin),
         )?;
+        trail.push(*p);
+        draw(&mut log, t, k + 1, &trail)?;
     }
     let d = summary.euclidean_error_mm;
     log.episode(
@@ -233,7 +319,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             );
         }
     })?;
-    write_log(
+    let scene = final_episode_scene(&backend, &pol, env_cfg, target, &cfg)?;
+    write_log_with_scene(
         &args.log,
         &summary,
         &[
@@ -241,6 +328,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             ("dynamics", backend.describe()),
             ("config", serde_json::to_string(&cfg)?),
         ],
+        Some(&scene),
     )?;
     if let Some(dir) = &args.save {
         let m = PolicyMeta::new(

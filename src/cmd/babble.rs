@@ -1,4 +1,11 @@
 //! `pcm babble`: motor babbling on the twin → a CSV dataset and its MCAP log (SPEC §4).
+//!
+//! The log also carries the arm's Foxglove scene (`/scene`, `/tf`): the twin's noise-free shape
+//! and the measured tip's trail, downsampled to every [`SCENE_EVERY`]-th sample (5 s of
+//! babbling). A scene frame is about 11 kB of JSON against about 300 B for a sample's command and
+//! position, so every 50th keeps the scene to roughly two thirds of the samples' bytes (every
+//! 10th would triple the log); each frame's trail holds the 50 measured tips since the previous
+//! frame, so the trails together still draw the whole babbling path.
 
 use crate::config;
 use anyhow::{bail, Context};
@@ -66,7 +73,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         file.seed = seed;
     }
     file.babble.validate()?;
-    let mut twin = Twin::new(file.twin.clone())?;
+    let mut twin = ShapeTap::new(Twin::new(file.twin.clone())?);
+    let shape_cell = twin.shape.clone();
     crate::paths::check_output_path(&args.out, "dataset")?;
     let log_path = args
         .log
@@ -89,11 +97,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let stop = pcm_signal::install()?;
     let bar = crate::progress::bar(file.babble.samples as u64, "babbling");
     let mut log_err = None;
+    let mut trail = pcm_log::Trail::default();
     let ds = babble::babble(&mut twin, &file.babble, file.seed, |s| {
         let t = secs_to_ns(s.t);
+        trail.push(s.x);
         let r = log
             .command(t, &CommandMsg::unfiltered(s.u))
-            .and_then(|_| log.position(t, &PositionMsg::new(s.x, PositionSource::Twin)));
+            .and_then(|_| log.position(t, &PositionMsg::new(s.x, PositionSource::Twin)))
+            .and_then(|_| match lock(&shape_cell).take() {
+                // The shape of the state `s.x` was measured in (recorded every SCENE_EVERY-th).
+                Some(shape) => super::scene::log_shape(
+                    &mut log,
+                    t,
+                    &shape,
+                    None,
+                    &trail,
+                    super::scene::TWIN_STATE,
+                    super::scene::MEASURED_TIP,
+                ),
+                None => Ok(()),
+            });
         if let Err(e) = r {
             log_err.get_or_insert(e);
         }
@@ -127,6 +150,67 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         print_summary(&summary);
     }
     Ok(())
+}
+
+/// Babbling samples per scene frame in the log (5 s at the default 0.1 s period; the trail
+/// length, [`pcm_log::foxglove::DEFAULT_TRAIL_LEN`], is the same).
+pub const SCENE_EVERY: u64 = 50;
+
+/// The twin, recording its shape at every [`SCENE_EVERY`]-th state (the reset is state 0) for
+/// the scene; otherwise it is the twin unchanged.
+struct ShapeTap {
+    twin: Twin,
+    states: u64,
+    shape: std::sync::Arc<std::sync::Mutex<Option<pcm_twin::ArmShape>>>,
+}
+
+/// The shape slot, also after a panic elsewhere (it only ever holds a finished value).
+fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl ShapeTap {
+    fn new(twin: Twin) -> Self {
+        ShapeTap {
+            twin,
+            states: 0,
+            shape: Default::default(),
+        }
+    }
+
+    fn record(&mut self) {
+        if self.states.is_multiple_of(SCENE_EVERY) {
+            *lock(&self.shape) = Some(self.twin.shape(super::scene::SCENE_POINTS));
+        }
+    }
+}
+
+impl pcm_core::Dynamics for ShapeTap {
+    fn dt(&self) -> f64 {
+        self.twin.dt()
+    }
+    fn p_max(&self) -> f64 {
+        self.twin.p_max()
+    }
+    fn reset(
+        &mut self,
+        pressures: &pcm_core::Pressures,
+        seed: u64,
+    ) -> Result<pcm_core::Position, pcm_core::DynamicsError> {
+        let x = self.twin.reset(pressures, seed)?;
+        self.states = 0;
+        self.record();
+        Ok(x)
+    }
+    fn step(
+        &mut self,
+        command: &pcm_core::Pressures,
+    ) -> Result<pcm_core::Position, pcm_core::DynamicsError> {
+        let x = self.twin.step(command)?;
+        self.states += 1;
+        self.record();
+        Ok(x)
+    }
 }
 
 fn print_summary(s: &Summary) {

@@ -29,8 +29,21 @@ pub struct Args {
     /// Output file for --csv (default: stdout) or --plot (.png or .svg); written atomically.
     #[arg(long, short = 'o', value_name = "FILE")]
     pub output: Option<PathBuf>,
+    /// Render the arm's scene (`/scene`: backbone, muscles, target, trail) without Foxglove:
+    /// x–z and y–z projections, one column per time; needs -o FILE.png or FILE.svg.
+    #[arg(long, requires = "output", conflicts_with_all = ["topic", "plot", "csv"])]
+    pub scene: bool,
+    /// With --scene: time(s) in seconds from the log's first message, `T` or `T1,T2,...`
+    /// (the scene in force at each: the last one at or before it) [default: the last scene].
+    #[arg(
+        long,
+        value_name = "T[,T...]",
+        requires = "scene",
+        allow_hyphen_values = true
+    )]
+    pub at: Option<String>,
     /// Print the summary as JSON.
-    #[arg(long, conflicts_with_all = ["topic", "plot"])]
+    #[arg(long, conflicts_with_all = ["topic", "plot", "scene"])]
     pub json: bool,
     /// Exit with an error if the file was cut off (after printing what was recovered).
     #[arg(long)]
@@ -43,7 +56,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // One pass to learn the channels and check the whole file: a corrupt chunk fails here,
     // before anything is printed or written.
     let summary = file.summary()?;
-    if let Some(spec) = &args.plot {
+    if args.scene {
+        let out = args
+            .output
+            .as_deref()
+            .context("--scene needs -o FILE.png|FILE.svg")?;
+        scene(&file, &summary, args.at.as_deref(), out)?;
+        eprintln!("wrote {}", out.display());
+    } else if let Some(spec) = &args.plot {
         let out = args
             .output
             .as_deref()
@@ -86,7 +106,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ignore_broken_pipe(print_summary(&mut std::io::stdout().lock(), &summary))?;
     }
     if let FileStatus::CutOff { at_byte, .. } = &summary.status {
-        if args.plot.is_some() || args.csv || !args.topic.is_empty() {
+        if args.plot.is_some() || args.scene || args.csv || !args.topic.is_empty() {
             eprintln!(
                 "note: {} was cut off at byte {at_byte}; output holds the {} recovered messages",
                 summary.file, summary.messages
@@ -181,14 +201,14 @@ fn print_summary(w: &mut dyn Write, s: &LogSummary) -> std::io::Result<()> {
     };
     writeln!(
         w,
-        "\n{:<18} {:<18} {:>10} {:>11} {:>10} {:>10}",
+        "\n{:<18} {:<23} {:>10} {:>11} {:>10} {:>10}",
         "topic", "schema", "messages", "rate (Hz)", "first (s)", "last (s)"
     )?;
     for c in &s.channels {
         let rate = c.rate_hz.map_or("-".to_owned(), |r| format!("{r:.2}"));
         writeln!(
             w,
-            "{:<18} {:<18} {:>10} {:>11} {:>10} {:>10}",
+            "{:<18} {:<23} {:>10} {:>11} {:>10} {:>10}",
             c.topic,
             c.schema,
             c.messages,
@@ -426,6 +446,43 @@ fn plot(file: &LogFile, summary: &LogSummary, spec: &str, out: &Path) -> anyhow:
 }
 
 const SIZE: (u32, u32) = (1200, 700);
+
+/// `--scene`: render the `/scene` messages in force at the `--at` times (default: the last).
+fn scene(file: &LogFile, summary: &LogSummary, at: Option<&str>, out: &Path) -> anyhow::Result<()> {
+    use super::scene::{parse_times, pick, render, SceneFrame};
+    let times = at.map(parse_times).transpose()?;
+    let topic = pcm_log::ChannelId::Scene.topic();
+    check_topic(summary, topic)?;
+    let mut frames = Vec::new();
+    for m in file.messages() {
+        let m = m?;
+        if m.topic() != topic {
+            continue;
+        }
+        let u: pcm_log::SceneUpdate = serde_json::from_value(m.json()?).with_context(|| {
+            format!(
+                "{}: a {topic} message at log time {} ns is not a foxglove.SceneUpdate",
+                summary.file, m.log_time
+            )
+        })?;
+        frames.push(SceneFrame::from_update(m.log_time, &u));
+    }
+    let Some(last) = frames.last() else {
+        bail!("{} has no {topic} messages to render", summary.file);
+    };
+    let start = summary.start_ns.unwrap_or(0);
+    let chosen = match &times {
+        Some(t) => {
+            let end_s = summary.end_ns.unwrap_or(start).saturating_sub(start) as f64 * 1e-9;
+            if let Some(bad) = t.iter().find(|&&t| t > end_s + 1e-9) {
+                bail!("--at {bad}: after the log's end ({end_s:.3} s from its start)");
+            }
+            pick(&frames, start, t)
+        }
+        None => vec![last],
+    };
+    render(&chosen, start, out)
+}
 
 /// Draw `series` on `backend`; `labels` adds caption, axes, legend (needs a system font).
 fn draw<DB: plotters::prelude::DrawingBackend>(

@@ -6,6 +6,7 @@ pub mod demo;
 pub mod inspect;
 pub mod meta_train;
 pub mod run_hw;
+pub mod scene;
 pub mod train_dynamics;
 
 /// Refuse a target the twin `workspace` does not reach statically, unless `allow` (the

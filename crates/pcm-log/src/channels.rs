@@ -17,6 +17,10 @@
 //! | `/pcm/episode`   | [`EpisodeMsg`]         | `pcm.Episode`      |
 //! | `/train/metrics` | [`MetricsMsg`]         | `pcm.TrainMetrics` |
 //! | `/hw/raw`        | [`RawFrameMsg`]        | `pcm.RawFrame`     |
+//! | `/scene`         | [`crate::foxglove::SceneUpdate`]    | `foxglove.SceneUpdate`    |
+//! | `/tf`            | [`crate::foxglove::FrameTransform`] | `foxglove.FrameTransform` |
+//!
+//! The two Foxglove channels (the arm's 3D scene, SPEC §13) are defined in [`crate::foxglove`].
 
 use crate::float;
 use serde::{Deserialize, Serialize};
@@ -52,11 +56,15 @@ pub enum ChannelId {
     Metrics,
     /// `/hw/raw`: raw serial frames (hardware runs only).
     RawFrame,
+    /// `/scene`: the arm's 3D scene (`foxglove.SceneUpdate`, [`crate::foxglove`]).
+    Scene,
+    /// `/tf`: the tip frame in the base frame (`foxglove.FrameTransform`).
+    Tf,
 }
 
 impl ChannelId {
     /// Every channel, in a fixed order (the index is [`ChannelId::index`]).
-    pub const ALL: [ChannelId; 8] = [
+    pub const ALL: [ChannelId; 10] = [
         ChannelId::Command,
         ChannelId::Pressure,
         ChannelId::Position,
@@ -65,6 +73,8 @@ impl ChannelId {
         ChannelId::Episode,
         ChannelId::Metrics,
         ChannelId::RawFrame,
+        ChannelId::Scene,
+        ChannelId::Tf,
     ];
 
     /// Position in [`ChannelId::ALL`].
@@ -83,6 +93,8 @@ impl ChannelId {
             ChannelId::Episode => "/pcm/episode",
             ChannelId::Metrics => "/train/metrics",
             ChannelId::RawFrame => "/hw/raw",
+            ChannelId::Scene => "/scene",
+            ChannelId::Tf => "/tf",
         }
     }
 
@@ -97,6 +109,8 @@ impl ChannelId {
             ChannelId::Episode => "pcm.Episode",
             ChannelId::Metrics => "pcm.TrainMetrics",
             ChannelId::RawFrame => "pcm.RawFrame",
+            ChannelId::Scene => "foxglove.SceneUpdate",
+            ChannelId::Tf => "foxglove.FrameTransform",
         }
     }
 
@@ -107,6 +121,11 @@ impl ChannelId {
 
     /// The JSON Schema of the channel's messages.
     pub fn schema(self) -> Value {
+        match self {
+            ChannelId::Scene => return crate::foxglove::scene_update_schema(),
+            ChannelId::Tf => return crate::foxglove::frame_transform_schema(),
+            _ => {}
+        }
         let num = float::number_schema;
         let vec6 = |what: &str| {
             json!({
@@ -197,6 +216,7 @@ impl ChannelId {
                 }),
                 &["direction", "len", "hex"],
             ),
+            ChannelId::Scene | ChannelId::Tf => unreachable!("returned above"),
         };
         json!({
             "$schema": JSON_SCHEMA_DIALECT,
@@ -610,6 +630,23 @@ mod tests {
             (
                 ChannelId::RawFrame,
                 v(&RawFrameMsg::new(Direction::Tx, &[0x01, 0x10, 0xab])),
+            ),
+            (
+                ChannelId::Scene,
+                v(&crate::foxglove::SceneUpdate {
+                    deletions: vec![],
+                    entities: vec![crate::foxglove::SceneEntity::new(1, "target", &[])],
+                }),
+            ),
+            (
+                ChannelId::Tf,
+                v(&crate::foxglove::FrameTransform {
+                    timestamp: crate::foxglove::Time::from_ns(5),
+                    parent_frame_id: "base".into(),
+                    child_frame_id: "tip".into(),
+                    translation: crate::foxglove::mm_to_m([0.0, 0.0, 830.0]),
+                    rotation: crate::foxglove::Quaternion::IDENTITY,
+                }),
             ),
         ]
     }

@@ -41,6 +41,7 @@
 //!   `"-Infinity"`, which the schemas allow ([`float`]).
 //! - Channels, topics, schema names and JSON Schemas live in [`channels`]; the generic
 //!   [`Logger::log`] takes any [`LogMessage`].
+//! - The arm's Foxglove 3D scene (`/scene`, `/tf`; [`Logger::arm_scene`]) is in [`foxglove`].
 //!
 //! # Reading (also cut-off files)
 //!
@@ -63,6 +64,7 @@
 pub mod channels;
 pub mod export;
 pub mod float;
+pub mod foxglove;
 pub mod reader;
 mod wire;
 pub mod writer;
@@ -71,6 +73,7 @@ pub use channels::{
     ChannelId, CommandMsg, Direction, EpisodeMsg, LogMessage, MetricsMsg, PositionMsg,
     PositionSource, PressureMsg, RawFrameMsg, SafetyKind, SafetyMsg, TargetMsg,
 };
+pub use foxglove::{ArmScene, FrameTransform, SceneUpdate, Trail};
 pub use reader::{
     ChannelSummary, FileStatus, LogFile, LogSummary, ReadError, ReadOptions, RecordedMessage,
 };

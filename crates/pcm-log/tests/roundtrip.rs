@@ -2,9 +2,9 @@
 //! cut-off files by recovery.
 
 use pcm_log::{
-    ChannelId, CommandMsg, Compression, Direction, EpisodeMsg, FileStatus, LogFile, Logger,
-    LoggerOptions, PositionMsg, PositionSource, ReadError, ReadOptions, SafetyKind, SafetyMsg,
-    TargetMsg,
+    ArmScene, ChannelId, CommandMsg, Compression, Direction, EpisodeMsg, FileStatus,
+    FrameTransform, LogFile, Logger, LoggerOptions, PositionMsg, PositionSource, ReadError,
+    ReadOptions, SafetyKind, SafetyMsg, SceneUpdate, TargetMsg,
 };
 use std::path::Path;
 
@@ -24,6 +24,23 @@ fn write_all_channels(log: &mut Logger, steps: u64) -> u64 {
             .unwrap();
         log.raw_frame(t, Direction::Rx, &[1, 2, k as u8]).unwrap();
         n += 4;
+        if k % 5 == 0 {
+            // The arm's Foxglove scene: one /scene and one /tf.
+            let s1: Vec<[f64; 3]> = (0..10).map(|i| [0.0, 0.0, 41.5 * i as f64]).collect();
+            let s2: Vec<[f64; 3]> = (0..10).map(|i| [p, 0.0, 373.5 + 41.5 * i as f64]).collect();
+            let muscles = vec![s1.clone(); 6];
+            let scene = ArmScene {
+                sections: [&s1, &s2],
+                muscles: &muscles,
+                tip_rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+                target: Some([0.0, 80.0, 740.0]),
+                trail: &[[p, -p, 830.0]],
+                shape: "test shape",
+                trail_source: "test",
+            };
+            log.arm_scene(t, &scene).unwrap();
+            n += 2;
+        }
         if k % 10 == 0 {
             log.target(t, &TargetMsg::new([0.0, 80.0, 740.0])).unwrap();
             log.safety(
@@ -109,6 +126,20 @@ fn complete_files_round_trip_for_every_compression() {
                 ChannelId::Position => {
                     let p: PositionMsg = serde_json::from_value(v).unwrap();
                     assert_eq!(p.z, 830.0);
+                }
+                ChannelId::Scene => {
+                    let u: SceneUpdate = serde_json::from_value(v).unwrap();
+                    let s2 = u.entity("section2").unwrap();
+                    assert_eq!(s2.lines[0].points.len(), 10);
+                    assert!((s2.lines[0].points[9].z - 0.747).abs() < 1e-12);
+                    assert_eq!(s2.meta("shape"), Some("test shape"));
+                    assert_eq!(s2.timestamp.to_ns(), m.log_time);
+                    assert_eq!(u.entity("muscles").unwrap().lines.len(), 6);
+                }
+                ChannelId::Tf => {
+                    let tf: FrameTransform = serde_json::from_value(v).unwrap();
+                    assert_eq!(tf.parent_frame_id, "base");
+                    assert!((tf.translation.z - 0.747).abs() < 1e-12);
                 }
                 _ => assert!(v.is_object()),
             }

@@ -32,6 +32,8 @@ SPEC_TOPICS = {
     "/train/metrics",
     "/hw/raw",
 }
+# The arm's Foxglove scene (SPEC §13), written by the commands that run the twin or the arm.
+FOXGLOVE_TOPICS = {"/scene", "/tf"}
 NON_FINITE = {"NaN", "Infinity", "-Infinity"}
 
 
@@ -164,7 +166,7 @@ def test_logs_read_completely_and_validate(name: str, tmp_path: Path) -> None:
             n = 0
             for schema, channel, message in reader.iter_messages(log_time_order=False):
                 n += 1
-                assert channel.topic in SPEC_TOPICS, channel.topic
+                assert channel.topic in SPEC_TOPICS | FOXGLOVE_TOPICS, channel.topic
                 assert channel.message_encoding == "json"
                 assert schema is not None and schema.encoding == "jsonschema"
                 assert message.log_time >= last_time, "log times must not decrease"
