@@ -204,3 +204,74 @@ fn the_emulator_serves_the_given_plant() {
         "emulated {emu:?}, the default twin {nominal:?}"
     );
 }
+
+/// `pcm babble --twin FILE` babbles on the plant (W1's first step): its dataset is the plant's
+/// babbling, row for row, not the default twin's; a plant given twice is an error.
+#[test]
+fn babble_runs_on_the_plant_it_is_given() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let stiff = arms().join("stiff.toml");
+    let babble = |out: &str, twin: Option<&Path>| {
+        let mut cmd = Command::cargo_bin("pcm").unwrap();
+        cmd.current_dir(d).args([
+            "babble",
+            "--out",
+            out,
+            "--samples",
+            "300",
+            "--seed",
+            "4",
+            "--json",
+        ]);
+        if let Some(t) = twin {
+            cmd.arg("--twin").arg(t);
+        }
+        cmd.timeout(Duration::from_secs(60)).assert().success();
+        pcm_data::Dataset::read_csv(&d.join(out)).unwrap()
+    };
+    let on_plant = babble("stiff.csv", Some(&stiff));
+    let on_default = babble("default.csv", None);
+    // The same commands (the babbling sequence depends on the seed only) ...
+    assert_eq!(on_plant.u, on_default.u);
+    // ... and the plant's positions: the library's babbling on the TOML twin, within the CSV's
+    // rounding, and measurably not the default twin's.
+    let mut twin = pcm_twin::Twin::new(pcm_twin::TwinConfig::load(&stiff).unwrap()).unwrap();
+    let cfg = pcm_twin::babble::BabbleConfig {
+        samples: 300,
+        ..Default::default()
+    };
+    let truth = pcm_twin::babble::babble(&mut twin, &cfg, 4, |_| {}).unwrap();
+    let gap = |a: &pcm_data::Dataset, b: &pcm_data::Dataset| {
+        a.x.iter()
+            .zip(&b.x)
+            .flat_map(|(p, q)| p.iter().zip(q).map(|(u, v)| (u - v).abs()))
+            .fold(0.0f64, f64::max)
+    };
+    assert!(gap(&on_plant, &truth) < 1e-3, "{}", gap(&on_plant, &truth));
+    assert!(
+        gap(&on_plant, &on_default) > 10.0,
+        "{}",
+        gap(&on_plant, &on_default)
+    );
+
+    std::fs::write(d.join("b.toml"), "[twin]\nnoise_mm = 0.0\n").unwrap();
+    let out = Command::cargo_bin("pcm")
+        .unwrap()
+        .current_dir(d)
+        .args([
+            "babble",
+            "--out",
+            "x.csv",
+            "--samples",
+            "50",
+            "--config",
+            "b.toml",
+        ])
+        .arg("--twin")
+        .arg(&stiff)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("give one"));
+}

@@ -1,4 +1,5 @@
-//! `pcm babble`: motor babbling on the twin → a CSV dataset and its MCAP log (SPEC §4).
+//! `pcm babble`: motor babbling on the twin (or on a plant, `--twin FILE.toml`) → a CSV dataset
+//! and its MCAP log (SPEC §4): step one of the lab workflow W1 (SPEC §13), babbling on the plant.
 //!
 //! The log also carries the arm's Foxglove scene (`/scene`, `/tf`): the twin's noise-free shape
 //! and the measured tip's trail, downsampled to every [`SCENE_EVERY`]-th sample (5 s of
@@ -30,6 +31,10 @@ pub struct Args {
     /// MCAP log of the run [default: the output path with extension .mcap].
     #[arg(long, value_name = "FILE.mcap")]
     pub log: Option<PathBuf>,
+    /// The plant to babble on: a TOML file of the twin's fields (e.g. arms/stiff.toml) [default:
+    /// the default twin, or the config file's `[twin]` table; giving both is an error].
+    #[arg(long, value_name = "FILE.toml")]
+    pub twin: Option<PathBuf>,
     /// TOML file with `[twin]` and `[babble]` tables (and `seed`); flags override it.
     #[arg(long, value_name = "FILE.toml")]
     pub config: Option<PathBuf>,
@@ -71,6 +76,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(seed) = args.seed {
         file.seed = seed;
+    }
+    if let Some(plant) = &args.twin {
+        if file.twin != TwinConfig::default() {
+            bail!(
+                "--twin {} and the config file's [twin] table both describe the plant: give one",
+                plant.display()
+            );
+        }
+        file.twin = TwinConfig::load(plant)?;
     }
     file.babble.validate()?;
     let mut twin = ShapeTap::new(Twin::new(file.twin.clone())?);
