@@ -2,7 +2,8 @@
 //! layout, Python sources in `python/pcm/`).
 //!
 //! Classes: `ReachCore` and `VecCore` (the native cores of `pcm.ReachEnv` and
-//! `pcm.VecReachEnv`, which add the Gymnasium layer in Python), `Twin`, `TaskDistribution`, `Surrogate`.
+//! `pcm.VecReachEnv`, which add the Gymnasium layer in Python), `Twin`, `TaskDistribution`,
+//! `Surrogate`, `Policy`; the function `read_log` (MCAP logs).
 //! Every error on user input becomes a Python exception (`ValueError`, `TypeError`,
 //! `RuntimeError`), never a crash; batched work runs with the GIL released.
 
@@ -11,6 +12,8 @@
 mod backend;
 mod convert;
 mod env;
+mod logs;
+mod policy;
 mod surrogate;
 mod twin;
 
@@ -24,6 +27,10 @@ fn _pcm(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<twin::PyTwin>()?;
     m.add_class::<twin::PyTaskDistribution>()?;
     m.add_class::<surrogate::PySurrogate>()?;
+    m.add_class::<policy::PyPolicy>()?;
+    m.add_function(wrap_pyfunction!(surrogate::_surrogate_from_files, m)?)?;
+    m.add_function(wrap_pyfunction!(policy::_policy_from_state, m)?)?;
+    m.add_function(wrap_pyfunction!(logs::read_log, m)?)?;
     m.add("PAPER_TASK_1", pcm_env::PAPER_TASK_1.target)?;
     m.add("PAPER_TASK_2", pcm_env::PAPER_TASK_2.target)?;
     m.add("HARDWARE_TASK", pcm_env::HARDWARE_TASK.target)?;

@@ -5,10 +5,12 @@ use std::path::PathBuf;
 
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pcm_core::Dynamics;
+use pcm_surrogate::io::{JSON_FILE, WEIGHTS_FILE};
 use pcm_surrogate::model::RawWindow;
 use pcm_surrogate::{Surrogate, SurrogateError, SurrogateModel, Variant, WINDOW};
 use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyValueError};
 use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyTuple};
 
 use crate::convert::{read_floats, reset_arm, step_arm};
 
@@ -89,6 +91,23 @@ impl PySurrogate {
         self.arm.p_max()
     }
 
+    /// Pickle support: the model's two files (weights and metadata) as bytes; unpickling loads
+    /// them back (the open-loop state starts afresh: call `reset`).
+    fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        let arm = &self.arm;
+        let (w, j) = py.detach(|| {
+            let dir = ScratchDir::new()?;
+            arm.save(&dir.0).map_err(surrogate_err)?;
+            let read = |name: &str| {
+                let p = dir.0.join(name);
+                std::fs::read(&p).map_err(|e| PyOSError::new_err(format!("{}: {e}", p.display())))
+            };
+            Ok::<_, PyErr>((read(WEIGHTS_FILE)?, read(JSON_FILE)?))
+        })?;
+        let f = py.import("pcm._pcm")?.getattr("_surrogate_from_files")?;
+        (f, (PyBytes::new(py, &w), PyBytes::new(py, &j))).into_pyobject(py)
+    }
+
     /// Settle at `pressures` (kPa, default all 0); returns the position (mm).
     #[pyo3(signature = (pressures = None))]
     fn reset<'py>(
@@ -152,4 +171,50 @@ fn leading_len(obj: &Bound<'_, PyAny>) -> PyResult<usize> {
     obj.len().map_err(|_| {
         pyo3::exceptions::PyTypeError::new_err("pressures must be an array of shape (N, 4, 6)")
     })
+}
+
+/// A private directory under the system's temporary directory, removed on drop.
+struct ScratchDir(PathBuf);
+
+impl ScratchDir {
+    fn new() -> PyResult<Self> {
+        use std::sync::atomic::{AtomicU64, Ordering};
+        static NEXT: AtomicU64 = AtomicU64::new(0);
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.subsec_nanos());
+        let dir = std::env::temp_dir().join(format!(
+            "pcm-pickle-{}-{}-{nanos}",
+            std::process::id(),
+            NEXT.fetch_add(1, Ordering::Relaxed)
+        ));
+        std::fs::create_dir(&dir)
+            .map_err(|e| PyOSError::new_err(format!("{}: {e}", dir.display())))?;
+        Ok(Self(dir))
+    }
+}
+
+impl Drop for ScratchDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Unpickle a `Surrogate` from its two files' bytes (see `Surrogate.__reduce__`).
+#[pyfunction]
+pub fn _surrogate_from_files(
+    py: Python<'_>,
+    weights: Vec<u8>,
+    metadata: Vec<u8>,
+) -> PyResult<PySurrogate> {
+    let arm = py.detach(|| {
+        let dir = ScratchDir::new()?;
+        for (name, bytes) in [(WEIGHTS_FILE, &weights), (JSON_FILE, &metadata)] {
+            let p = dir.0.join(name);
+            std::fs::write(&p, bytes)
+                .map_err(|e| PyOSError::new_err(format!("{}: {e}", p.display())))?;
+        }
+        Surrogate::load(&dir.0).map_err(surrogate_err)
+    })?;
+    Ok(PySurrogate { arm })
 }

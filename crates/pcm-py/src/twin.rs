@@ -37,6 +37,13 @@ impl PyTwin {
         py.import("json")?.call_method1("loads", (text,))
     }
 
+    /// Pickle support: a twin pickles as its configuration (unpickled at rest: call `reset`
+    /// with a seed, which gives the same steps as the original after the same `reset`).
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
+        let cfg = slf.borrow().config(slf.py())?;
+        (slf.get_type(), (cfg,)).into_pyobject(slf.py())
+    }
+
     /// Control period dt (s).
     #[getter]
     fn dt(&self) -> f64 {
@@ -181,6 +188,24 @@ impl PyTaskDistribution {
                 config_json(twin_config, "twin_config")?.as_deref(),
             )?,
         })
+    }
+
+    /// Pickle support: the constructor's arguments.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
+        let py = slf.py();
+        let me = slf.borrow();
+        let d = &me.dist;
+        let text = serde_json::to_string(&me.workspace)
+            .map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let ws = py.import("json")?.call_method1("loads", (text,))?;
+        let args = (
+            (d.x_mm[0], d.x_mm[1]),
+            (d.y_mm[0], d.y_mm[1]),
+            (d.z_mm[0], d.z_mm[1]),
+            d.tolerance_mm,
+            ws,
+        );
+        (slf.get_type(), args).into_pyobject(py)
     }
 
     /// The box bounds ((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)) in mm.

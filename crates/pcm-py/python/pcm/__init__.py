@@ -1,8 +1,9 @@
 """pcm: adaptive position control of pneumatic continuum manipulators.
 
 The Python face of the pcm workspace: a Gymnasium reaching environment over the physics twin or
-a trained LSTM surrogate, its vectorised form, the twin, the surrogate and the task distribution. Everything
-runs natively (Rust); units are mm for positions and kPa for pressures.
+a trained LSTM surrogate, its vectorised form, the twin, the surrogate, the task distribution,
+policies written by ``pcm meta-train``/``pcm adapt --save`` (`Policy`) and MCAP logs
+(`read_log`). Everything runs natively (Rust); units are mm for positions and kPa for pressures.
 
 >>> import gymnasium as gym, pcm
 >>> env = gym.make("pcm/Reach-v0", target=(0.0, 80.0, 740.0))
@@ -18,25 +19,30 @@ from pcm._pcm import (
     HARDWARE_TASK,
     PAPER_TASK_1,
     PAPER_TASK_2,
+    Policy,
     Surrogate,
     TaskDistribution,
     Twin,
 )
 from pcm.env import ENV_ID, ReachEnv, VecReachEnv
+from pcm.logs import CutOffLogWarning, read_log
 
 __version__: str = _pcm.__version__
 
 __all__ = [
+    "CutOffLogWarning",
     "ENV_ID",
     "HARDWARE_TASK",
     "PAPER_TASK_1",
     "PAPER_TASK_2",
+    "Policy",
     "ReachEnv",
     "Surrogate",
     "TaskDistribution",
     "Twin",
     "VecReachEnv",
     "__version__",
+    "read_log",
 ]
 
 if ENV_ID not in _gym.registry:
