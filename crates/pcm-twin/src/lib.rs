@@ -18,14 +18,17 @@
 #![forbid(unsafe_code)]
 
 pub mod babble;
+mod batch;
 pub mod ik;
 pub mod kinematics;
+pub mod lanes;
 pub mod mechanics;
 pub mod pneumatics;
 pub mod shape;
 
-use kinematics::SectionQ;
-use mechanics::SectionMechanics;
+pub use batch::TwinBatch;
+use lanes::Real;
+use mechanics::{SectionMechanics, Q3};
 use nalgebra::Vector3;
 use pcm_core::{
     check_finite, Dynamics, DynamicsError, Position, Pressures, MUSCLE_ANGLES_DEG, N_MUSCLES,
@@ -419,27 +422,99 @@ fn to_mm(v: Vector3<f64>) -> Position {
     [v.x * 1e3, v.y * 1e3, v.z * 1e3]
 }
 
+/// The constants of one control period: mechanics, hysteresis, substep lengths and lag
+/// factors. [`Period::advance`] is the one implementation of a control period's physics, for
+/// one arm ([`Twin`], `T = f64`) and for lanes of arms ([`TwinBatch`], `T = F64x8`).
+#[derive(Debug, Clone)]
+pub(crate) struct Period {
+    pub(crate) mech: SectionMechanics,
+    pub(crate) hyst: Hysteresis,
+    pub(crate) p_max: f64,
+    /// Substep lengths: (delay phase, rest of the period) and the count of the latter.
+    pub(crate) h_delay: f64,
+    pub(crate) h_main: f64,
+    pub(crate) n_main: usize,
+    pub(crate) lag_delay: LagFactors,
+    pub(crate) lag_main: LagFactors,
+}
+
+/// The physical state of one arm (`T = f64`) or of lanes of arms (`T = F64x8`).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ArmState<T> {
+    /// Actual muscle pressures (kPa).
+    pub(crate) pressure: [T; N_MUSCLES],
+    /// The command in force before the current one (the valves follow it during the delay).
+    pub(crate) prev_command: [T; N_MUSCLES],
+    /// Hysteresis play states z ∈ [−1, 1].
+    pub(crate) z: [T; N_MUSCLES],
+    /// Section configurations (Δx, Δy, s) in m.
+    pub(crate) q: [Q3<T>; 2],
+}
+
+impl<T: Real> ArmState<T> {
+    /// Zero pressures, straight sections of length `l0` (m).
+    pub(crate) fn rest(l0: f64) -> Self {
+        let zero = T::splat(0.0);
+        Self {
+            pressure: [zero; N_MUSCLES],
+            prev_command: [zero; N_MUSCLES],
+            z: [zero; N_MUSCLES],
+            q: [[zero, zero, T::splat(l0)]; 2],
+        }
+    }
+}
+
+impl Period {
+    /// One substep of length `h` towards `target` with lag factors `lag`.
+    #[inline(always)]
+    fn substep<T: Real>(
+        &self,
+        st: &mut ArmState<T>,
+        target: &[T; N_MUSCLES],
+        lag: LagFactors,
+        h: f64,
+    ) {
+        let mut p_eff = [T::splat(0.0); N_MUSCLES];
+        for i in 0..N_MUSCLES {
+            (st.pressure[i], st.z[i], p_eff[i]) = pneumatics::muscle_substep(
+                &self.hyst,
+                st.pressure[i],
+                st.z[i],
+                target[i],
+                &lag,
+                self.p_max,
+            );
+        }
+        st.q[0] = self
+            .mech
+            .step_of(st.q[0], [p_eff[0], p_eff[1], p_eff[2]], h);
+        st.q[1] = self
+            .mech
+            .step_of(st.q[1], [p_eff[3], p_eff[4], p_eff[5]], h);
+    }
+
+    /// One control period under the (finite, clamped) command `cmd`: the delay substep
+    /// towards the previous command, then the main substeps towards `cmd`.
+    #[inline(always)]
+    pub(crate) fn advance<T: Real>(&self, st: &mut ArmState<T>, cmd: &[T; N_MUSCLES]) {
+        if self.h_delay > 0.0 {
+            let prev = st.prev_command;
+            self.substep(st, &prev, self.lag_delay, self.h_delay);
+        }
+        for _ in 0..self.n_main {
+            self.substep(st, cmd, self.lag_main, self.h_main);
+        }
+        st.prev_command = *cmd;
+    }
+}
+
 /// The physics twin: a [`Dynamics`] backend with the full state (pressures, lag, hysteresis,
 /// section configurations, noise generator). [`Clone`] copies all of it.
 #[derive(Debug, Clone)]
 pub struct Twin {
     cfg: TwinConfig,
-    mech: SectionMechanics,
-    hyst: Hysteresis,
-    /// Substep lengths: (delay phase, rest of the period) and the count of the latter.
-    h_delay: f64,
-    h_main: f64,
-    n_main: usize,
-    lag_delay: LagFactors,
-    lag_main: LagFactors,
-    /// Actual muscle pressures (kPa).
-    pressure: Pressures,
-    /// The command in force before the current one (the valves follow it during the delay).
-    prev_command: Pressures,
-    /// Hysteresis play states z ∈ [−1, 1].
-    z: Pressures,
-    /// Section configurations (m).
-    q: [SectionQ; 2],
+    period: Period,
+    st: ArmState<f64>,
     rng: ChaCha8Rng,
 }
 
@@ -458,24 +533,23 @@ impl Twin {
         let rest_of_period = cfg.dt_s - cfg.delay_s;
         let n_main = (rest_of_period / cfg.substep_s - 1e-9).ceil().max(1.0) as usize;
         let h_main = rest_of_period / n_main as f64;
-        let rest = Vector3::new(0.0, 0.0, mech.l0);
         Ok(Self {
-            hyst: Hysteresis {
-                amplitude: cfg.hysteresis_kpa,
-                width: cfg.hysteresis_width_kpa,
+            st: ArmState::rest(mech.l0),
+            period: Period {
+                hyst: Hysteresis {
+                    amplitude: cfg.hysteresis_kpa,
+                    width: cfg.hysteresis_width_kpa,
+                    p_max: cfg.p_max_kpa,
+                },
                 p_max: cfg.p_max_kpa,
+                h_delay,
+                h_main,
+                n_main,
+                lag_delay: LagFactors::new(h_delay, cfg.tau_fill_s, cfg.tau_exhaust_s),
+                lag_main: LagFactors::new(h_main, cfg.tau_fill_s, cfg.tau_exhaust_s),
+                mech,
             },
-            h_delay,
-            h_main,
-            n_main,
-            lag_delay: LagFactors::new(h_delay, cfg.tau_fill_s, cfg.tau_exhaust_s),
-            lag_main: LagFactors::new(h_main, cfg.tau_fill_s, cfg.tau_exhaust_s),
-            pressure: [0.0; N_MUSCLES],
-            prev_command: [0.0; N_MUSCLES],
-            z: [0.0; N_MUSCLES],
-            q: [rest, rest],
             rng: ChaCha8Rng::seed_from_u64(0),
-            mech,
             cfg,
         })
     }
@@ -492,50 +566,63 @@ impl Twin {
 
     /// Current noise-free tip (mm).
     pub fn true_tip(&self) -> Position {
-        to_mm(kinematics::tip(&self.q[0], &self.q[1], self.mech.d))
+        tip_of(&self.st.q, self.period.mech.d)
     }
 
     /// Actual muscle pressures after delay and lag (kPa).
     pub fn pressures(&self) -> Pressures {
-        self.pressure
+        self.st.pressure
     }
 
     /// Section configurations q = (Δx, Δy, s) in mm.
     pub fn sections(&self) -> [[f64; 3]; 2] {
-        self.q.map(|q| [q.x * 1e3, q.y * 1e3, q.z * 1e3])
+        self.st.q.map(|q| q.map(|v| v * 1e3))
     }
 
-    /// One substep of length `h` towards `target` with lag factors `lag`.
-    #[inline]
-    fn substep(&mut self, target: &Pressures, lag: LagFactors, h: f64) {
-        let mut p_eff = [0.0; N_MUSCLES];
-        for i in 0..N_MUSCLES {
-            let old = self.pressure[i];
-            let new = pneumatics::lag_step(old, target[i], &lag, self.cfg.p_max_kpa);
-            self.z[i] = self.hyst.update(self.z[i], new - old);
-            self.pressure[i] = new;
-            p_eff[i] = self.hyst.effective(new, self.z[i]) * 1e3;
-        }
-        self.mech
-            .step(&mut self.q[0], &[p_eff[0], p_eff[1], p_eff[2]], h);
-        self.mech
-            .step(&mut self.q[1], &[p_eff[3], p_eff[4], p_eff[5]], h);
+    /// Section configurations as vectors (m).
+    pub(crate) fn section_vectors(&self) -> [Vector3<f64>; 2] {
+        self.st.q.map(Vector3::from)
     }
 
     fn measure(&mut self) -> Position {
-        let mut tip = self.true_tip();
-        if self.cfg.noise_mm > 0.0 {
-            for v in &mut tip {
-                let n: f64 = StandardNormal.sample(&mut self.rng);
-                *v += self.cfg.noise_mm * n;
-            }
-        }
-        tip
+        measure(self.true_tip(), self.cfg.noise_mm, &mut self.rng)
     }
 
     fn clamp(&self, p: &Pressures) -> Pressures {
         p.map(|v| v.clamp(0.0, self.cfg.p_max_kpa))
     }
+
+    /// The state after a reset, for [`TwinBatch`] to copy into a lane.
+    pub(crate) fn state(&self) -> (&ArmState<f64>, &ChaCha8Rng) {
+        (&self.st, &self.rng)
+    }
+
+    /// The constants of a control period.
+    pub(crate) fn period(&self) -> &Period {
+        &self.period
+    }
+}
+
+/// Noise-free tip (mm) of section configurations `q` (m).
+#[inline]
+pub(crate) fn tip_of(q: &[Q3<f64>; 2], d: f64) -> Position {
+    to_mm(kinematics::tip(
+        &Vector3::from(q[0]),
+        &Vector3::from(q[1]),
+        d,
+    ))
+}
+
+/// The camera: `tip` (mm) plus seeded noise of σ = `noise_mm` per axis, x, y, z in turn.
+#[inline]
+pub(crate) fn measure(mut tip: Position, noise_mm: f64, rng: &mut ChaCha8Rng) -> Position {
+    if noise_mm > 0.0 {
+        for v in &mut tip {
+            let n: f64 = StandardNormal.sample(rng);
+            *v += noise_mm * n;
+        }
+    }
+    tip
 }
 
 impl Dynamics for Twin {
@@ -550,13 +637,15 @@ impl Dynamics for Twin {
     fn reset(&mut self, pressures: &Pressures, seed: u64) -> Result<Position, DynamicsError> {
         check_finite("initial pressures", pressures)?;
         let p = self.clamp(pressures);
-        self.pressure = p;
-        self.prev_command = p;
-        self.z = [0.0; N_MUSCLES];
-        let rest = Vector3::new(0.0, 0.0, self.mech.l0);
+        self.st.pressure = p;
+        self.st.prev_command = p;
+        self.st.z = [0.0; N_MUSCLES];
+        let mech = &self.period.mech;
+        let rest = Vector3::new(0.0, 0.0, mech.l0);
         for sec in 0..2 {
             let ps = [p[3 * sec] * 1e3, p[3 * sec + 1] * 1e3, p[3 * sec + 2] * 1e3];
-            self.q[sec] = self.mech.equilibrium(rest, &ps).0;
+            let q = mech.equilibrium(rest, &ps).0;
+            self.st.q[sec] = [q.x, q.y, q.z];
         }
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         Ok(self.measure())
@@ -565,14 +654,7 @@ impl Dynamics for Twin {
     fn step(&mut self, command: &Pressures) -> Result<Position, DynamicsError> {
         check_finite("command", command)?;
         let cmd = self.clamp(command);
-        if self.h_delay > 0.0 {
-            let prev = self.prev_command;
-            self.substep(&prev, self.lag_delay, self.h_delay);
-        }
-        for _ in 0..self.n_main {
-            self.substep(&cmd, self.lag_main, self.h_main);
-        }
-        self.prev_command = cmd;
+        self.period.advance(&mut self.st, &cmd);
         Ok(self.measure())
     }
 }

@@ -17,6 +17,7 @@
 //! tangent stiffness K = −∂(Q − ∇U)/∂q = Σᵢ Fᵢ' vᵢ vᵢᵀ + ∇²U, which is stable for any step h.
 //! SI units inside (m, Pa, N).
 
+use crate::lanes::Real;
 use nalgebra::{Matrix3, Vector3};
 
 /// The constant parameters of one section's mechanics, in SI units.
@@ -57,18 +58,24 @@ pub struct ForceState {
     pub k: Matrix3<f64>,
 }
 
+/// One section's configuration q = (Δx, Δy, s) (m) as plain values, one arm or lanes of arms.
+pub type Q3<T> = [T; 3];
+
+/// f = Q − ∇U and the upper triangle of the symmetric K = −∂f/∂q as
+/// [K₀₀, K₀₁, K₀₂, K₁₁, K₁₂, K₂₂], one arm or lanes of arms.
+pub type Forces<T> = (Q3<T>, [T; 6]);
+
 impl SectionMechanics {
     /// Muscle force Fᵢ (N) and dFᵢ/dlᵢ (N/m) at length `l` (m) and effective pressure `p` (Pa).
-    #[inline]
-    pub fn muscle_force(&self, l: f64, p: f64) -> (f64, f64) {
-        let m = 1.0 - self.k * (self.l0 - l) / self.l0;
-        let scale = self.gain * self.area * p.max(0.0);
-        if m * m * self.a <= self.b || m <= 0.0 {
-            return (0.0, 0.0);
-        }
-        let f = scale * (self.a * m * m - self.b);
-        let df = scale * 2.0 * self.a * m * self.k / self.l0;
-        (f, df)
+    #[inline(always)]
+    pub fn muscle_force<T: Real>(&self, l: T, p: T) -> (T, T) {
+        let s = T::splat;
+        let m = s(1.0) - s(self.k) * (s(self.l0) - l) / s(self.l0);
+        let scale = s(self.gain * self.area) * p.max(s(0.0));
+        let slack = (m * m * s(self.a)).less_eq(s(self.b)) | m.less_eq(s(0.0));
+        let f = scale * (s(self.a) * m * m - s(self.b));
+        let df = scale * s(2.0) * s(self.a) * m * s(self.k) / s(self.l0);
+        (T::select(slack, s(0.0), f), T::select(slack, s(0.0), df))
     }
 
     /// ∂Fᵢ/∂Pᵢ (N/Pa) at length `l`: the force per unit pressure, zero beyond free contraction.
@@ -85,69 +92,89 @@ impl SectionMechanics {
     /// Muscle lengths lᵢ = s − (Δx cos ψᵢ + Δy sin ψᵢ).
     #[inline]
     pub fn lengths(&self, q: &Vector3<f64>) -> [f64; 3] {
-        self.dirs.map(|(c, s)| q.z - (q.x * c + q.y * s))
+        self.lengths_of([q.x, q.y, q.z])
+    }
+
+    /// Muscle lengths lᵢ = s − (Δx cos ψᵢ + Δy sin ψᵢ) of plain coordinates.
+    #[inline(always)]
+    pub fn lengths_of<T: Real>(&self, q: Q3<T>) -> [T; 3] {
+        self.dirs
+            .map(|(c, s)| q[2] - (q[0] * T::splat(c) + q[1] * T::splat(s)))
     }
 
     /// f = Q − ∇U and K = −∂f/∂q at `q` under effective pressures `p` (Pa).
     pub fn forces(&self, q: &Vector3<f64>, p: &[f64; 3]) -> ForceState {
-        let (dx, dy, s) = (q.x, q.y, q.z);
-        let sd2 = s * self.d * self.d;
+        let (f, [k00, k01, k02, k11, k12, k22]) = self.forces_of([q.x, q.y, q.z], *p);
+        ForceState {
+            f: Vector3::from(f),
+            k: Matrix3::new(k00, k01, k02, k01, k11, k12, k02, k12, k22),
+        }
+    }
+
+    /// [`SectionMechanics::forces`] of plain coordinates: f and the upper triangle of K.
+    #[inline(always)]
+    pub fn forces_of<T: Real>(&self, q: Q3<T>, p: [T; 3]) -> Forces<T> {
+        let s_ = T::splat;
+        let [dx, dy, s] = q;
+        let ei = s_(self.ei);
+        let sd2 = s * s_(self.d) * s_(self.d);
         let r2 = dx * dx + dy * dy;
         // −∇U
-        let mut f = Vector3::new(
-            -self.ei * dx / sd2,
-            -self.ei * dy / sd2,
-            -self.k_ax * (s - self.l0) + self.ei * r2 / (2.0 * s * sd2),
-        );
+        let mut f = [
+            s_(-self.ei) * dx / sd2,
+            s_(-self.ei) * dy / sd2,
+            s_(-self.k_ax) * (s - s_(self.l0)) + ei * r2 / (s_(2.0) * s * sd2),
+        ];
         // ∇²U
-        let mut k = Matrix3::new(
-            self.ei / sd2,
-            0.0,
-            -self.ei * dx / (s * sd2),
-            0.0,
-            self.ei / sd2,
-            -self.ei * dy / (s * sd2),
-            -self.ei * dx / (s * sd2),
-            -self.ei * dy / (s * sd2),
-            self.k_ax + self.ei * r2 / (s * s * sd2),
-        );
-        let l = self.lengths(q);
+        let mut k00 = ei / sd2;
+        let mut k01 = s_(0.0);
+        let mut k02 = s_(-self.ei) * dx / (s * sd2);
+        let mut k11 = ei / sd2;
+        let mut k12 = s_(-self.ei) * dy / (s * sd2);
+        let mut k22 = s_(self.k_ax) + ei * r2 / (s * s * sd2);
+        let l = self.lengths_of(q);
         for i in 0..3 {
             let (fi, dfi) = self.muscle_force(l[i], p[i]);
-            if dfi == 0.0 && fi == 0.0 {
-                continue;
-            }
+            let on = !(dfi.equal(s_(0.0)) & fi.equal(s_(0.0)));
             let (c, sn) = self.dirs[i];
-            let v = Vector3::new(c, sn, -1.0);
-            f += v * fi;
-            // vᵢvᵢᵀ is symmetric: fill the upper triangle, mirror below.
-            let (cc, cs, ss) = (c * c * dfi, c * sn * dfi, sn * sn * dfi);
-            k[(0, 0)] += cc;
-            k[(0, 1)] += cs;
-            k[(1, 1)] += ss;
-            k[(0, 2)] -= c * dfi;
-            k[(1, 2)] -= sn * dfi;
-            k[(2, 2)] += dfi;
+            let add = |acc: T, v: T| T::select(on, acc + v, acc);
+            let sub = |acc: T, v: T| T::select(on, acc - v, acc);
+            f[0] = add(f[0], s_(c) * fi);
+            f[1] = add(f[1], s_(sn) * fi);
+            f[2] = add(f[2], s_(-1.0) * fi);
+            // vᵢvᵢᵀ is symmetric: the upper triangle.
+            k00 = add(k00, s_(c * c) * dfi);
+            k01 = add(k01, s_(c * sn) * dfi);
+            k11 = add(k11, s_(sn * sn) * dfi);
+            k02 = sub(k02, s_(c) * dfi);
+            k12 = sub(k12, s_(sn) * dfi);
+            k22 = add(k22, dfi);
         }
-        k[(1, 0)] = k[(0, 1)];
-        k[(2, 0)] = k[(0, 2)];
-        k[(2, 1)] = k[(1, 2)];
-        ForceState { f, k }
+        (f, [k00, k01, k02, k11, k12, k22])
     }
 
     /// One linearly implicit step of length `h` (s): q ← q + (D + hK)⁻¹ h f.
     /// Falls back to holding q if the (always positive definite in range) matrix is singular.
     #[inline]
     pub fn step(&self, q: &mut Vector3<f64>, p: &[f64; 3], h: f64) {
-        let fs = self.forces(q, p);
-        let mut m = fs.k * h;
-        m[(0, 0)] += self.c_bend;
-        m[(1, 1)] += self.c_bend;
-        m[(2, 2)] += self.c_axial;
-        if let Some(dq) = solve3(&m, &(fs.f * h)) {
-            *q += dq;
-        }
-        self.keep_in_range(q);
+        *q = Vector3::from(self.step_of([q.x, q.y, q.z], *p, h));
+    }
+
+    /// [`SectionMechanics::step`] of plain coordinates (one arm or lanes of arms).
+    #[inline(always)]
+    pub fn step_of<T: Real>(&self, q: Q3<T>, p: [T; 3], h: f64) -> Q3<T> {
+        let hh = T::splat(h);
+        let (f, [k00, k01, k02, k11, k12, k22]) = self.forces_of(q, p);
+        let m00 = k00 * hh + T::splat(self.c_bend);
+        let m01 = k01 * hh;
+        let m02 = k02 * hh;
+        let m11 = k11 * hh + T::splat(self.c_bend);
+        let m12 = k12 * hh;
+        let m22 = k22 * hh + T::splat(self.c_axial);
+        let cols = [[m00, m01, m02], [m01, m11, m12], [m02, m12, m22]];
+        let (dq, ok) = solve3_of(cols, [f[0] * hh, f[1] * hh, f[2] * hh]);
+        let q = [0, 1, 2].map(|i| T::select(ok, q[i] + dq[i], q[i]));
+        self.keep_in_range_of(q)
     }
 
     /// Static equilibrium Q(q) = ∇U(q) under `p` (Pa) by pseudo-transient continuation from `q`:
@@ -168,7 +195,7 @@ impl SectionMechanics {
                 Some(dq) => q += dq,
                 None => break,
             }
-            self.keep_in_range(&mut q);
+            q = Vector3::from(self.keep_in_range_of([q.x, q.y, q.z]));
             h = (h * 2.0).min(1e9);
         }
         let k = self.forces(&q, p).k;
@@ -176,34 +203,64 @@ impl SectionMechanics {
     }
 
     /// Keep s within [0.5 L₀, 1.5 L₀] and the bending below ~π rad, far outside the physical
-    /// range: a guard, never active for pressures in [0, p_max].
-    #[inline]
-    fn keep_in_range(&self, q: &mut Vector3<f64>) {
-        q.z = q.z.clamp(0.5 * self.l0, 1.5 * self.l0);
-        let r = q.x.hypot(q.y);
+    /// range: a guard, never active for pressures in [0, p_max]. The hypotenuse is only taken
+    /// where Δx² + Δy² comes near the bound (the same result as always taking it).
+    #[inline(always)]
+    fn keep_in_range_of<T: Real>(&self, q: Q3<T>) -> Q3<T> {
+        let [mut x, mut y, z] = q;
+        let z = z.clamp(0.5 * self.l0, 1.5 * self.l0);
         let r_max = 3.0 * self.d;
-        if r > r_max {
-            q.x *= r_max / r;
-            q.y *= r_max / r;
+        let near = (x * x + y * y).greater(T::splat(r_max * r_max * (1.0 - 1e-9)));
+        if T::any(near) {
+            let r = x.hypot(y);
+            let out = r.greater(T::splat(r_max));
+            x = T::select(out, x * (T::splat(r_max) / r), x);
+            y = T::select(out, y * (T::splat(r_max) / r), y);
         }
+        [x, y, z]
     }
 }
 
 /// Solve the 3 × 3 system m x = b by Cramer's rule; `None` if m is (numerically) singular.
 #[inline]
 pub fn solve3(m: &Matrix3<f64>, b: &Vector3<f64>) -> Option<Vector3<f64>> {
-    let c0 = m.column(1).cross(&m.column(2));
-    let det = m.column(0).dot(&c0);
-    if !det.is_finite() || det.abs() < 1e-300 {
-        return None;
-    }
-    let inv_det = 1.0 / det;
-    let x = Vector3::new(
-        b.dot(&c0),
-        m.column(0).dot(&b.cross(&m.column(2))),
-        m.column(0).dot(&m.column(1).cross(b)),
-    ) * inv_det;
-    x.iter().all(|v| v.is_finite()).then_some(x)
+    let col = |j: usize| [m[(0, j)], m[(1, j)], m[(2, j)]];
+    let (x, ok) = solve3_of([col(0), col(1), col(2)], [b.x, b.y, b.z]);
+    ok.then(|| Vector3::from(x))
+}
+
+#[inline(always)]
+fn cross<T: Real>(a: [T; 3], b: [T; 3]) -> [T; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+#[inline(always)]
+fn dot<T: Real>(a: [T; 3], b: [T; 3]) -> T {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// [`solve3`] of the columns `m` of the matrix: x and whether it is valid (the determinant
+/// finite and not below 1e-300 in magnitude, every component finite).
+#[inline(always)]
+pub fn solve3_of<T: Real>(m: [[T; 3]; 3], b: [T; 3]) -> ([T; 3], T::Mask) {
+    let c0 = cross(m[1], m[2]);
+    let det = dot(m[0], c0);
+    let inv_det = T::splat(1.0) / det;
+    let x = [
+        dot(b, c0) * inv_det,
+        dot(m[0], cross(b, m[2])) * inv_det,
+        dot(m[0], cross(m[1], b)) * inv_det,
+    ];
+    let ok = det.is_finite()
+        & !det.abs().less(T::splat(1e-300))
+        & x[0].is_finite()
+        & x[1].is_finite()
+        & x[2].is_finite();
+    (x, ok)
 }
 
 #[cfg(test)]

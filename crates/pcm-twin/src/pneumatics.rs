@@ -17,6 +17,8 @@
 //! stays a few millimetres wide although the arm is most sensitive at low pressure (a constant
 //! 15 kPa offset would open a ≈ 40 mm loop in z there).
 
+use crate::lanes::Real;
+
 /// Precomputed lag factors e^{−h/τ} for one substep length h.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LagFactors {
@@ -50,29 +52,45 @@ pub struct Hysteresis {
 
 impl Hysteresis {
     /// Advance the play state `z` for a pressure change `dp` (kPa).
-    #[inline]
-    pub fn update(&self, z: f64, dp: f64) -> f64 {
+    #[inline(always)]
+    pub fn update<T: Real>(&self, z: T, dp: T) -> T {
         if self.width > 0.0 {
-            (z + 2.0 * dp / self.width).clamp(-1.0, 1.0)
-        } else if dp == 0.0 {
-            z
+            (z + T::splat(2.0) * dp / T::splat(self.width)).clamp(-1.0, 1.0)
         } else {
-            dp.signum()
+            T::select(dp.equal(T::splat(0.0)), z, dp.signum())
         }
     }
 
     /// Effective pressure P_eff = P − ΔP_h · z · P/p_max (kPa).
-    #[inline]
-    pub fn effective(&self, p: f64, z: f64) -> f64 {
-        (p * (1.0 - self.amplitude * z / self.p_max)).max(0.0)
+    #[inline(always)]
+    pub fn effective<T: Real>(&self, p: T, z: T) -> T {
+        (p * (T::splat(1.0) - T::splat(self.amplitude) * z / T::splat(self.p_max)))
+            .max(T::splat(0.0))
     }
 }
 
 /// Advance one muscle's pressure `p` (kPa) over a substep towards `target` (kPa).
-#[inline]
-pub fn lag_step(p: f64, target: f64, lag: &LagFactors, p_max: f64) -> f64 {
-    let factor = if target > p { lag.fill } else { lag.exhaust };
+#[inline(always)]
+pub fn lag_step<T: Real>(p: T, target: T, lag: &LagFactors, p_max: f64) -> T {
+    let factor = T::select(target.greater(p), T::splat(lag.fill), T::splat(lag.exhaust));
     (target + (p - target) * factor).clamp(0.0, p_max)
+}
+
+/// One muscle over one substep: the pressure `p` (kPa) lags towards `target`, the play state
+/// `z` follows the change, and the effective pressure (in Pa, for the mechanics) comes out.
+/// Returns (new pressure, new z, effective pressure in Pa).
+#[inline(always)]
+pub fn muscle_substep<T: Real>(
+    hyst: &Hysteresis,
+    p: T,
+    z: T,
+    target: T,
+    lag: &LagFactors,
+    p_max: f64,
+) -> (T, T, T) {
+    let new = lag_step(p, target, lag, p_max);
+    let z = hyst.update(z, new - p);
+    (new, z, hyst.effective(new, z) * T::splat(1e3))
 }
 
 #[cfg(test)]

@@ -94,7 +94,7 @@ impl Twin {
     /// reset; no camera noise): `n` backbone points per section, ending at
     /// [`Twin::true_tip`]. See [`crate::shape`] for the equations.
     pub fn shape(&self, n: usize) -> ArmShape {
-        arm_shape(&self.q, self.mech.d, n)
+        arm_shape(&self.section_vectors(), self.period().mech.d, n)
     }
 }
 

@@ -1,0 +1,190 @@
+//! [`TwinBatch`]: B twins stepped together, the state laid out across arms.
+//!
+//! The arms are grouped [`LANES`] at a time; a group holds every state variable as one
+//! [`F64x8`] (structure of arrays), so one pass of the control period's equations
+//! ([`crate::Period::advance`], the same generic code the scalar [`Twin`] runs with `f64`)
+//! steps eight arms in vector registers. Groups are stepped in parallel over rayon. The tip's
+//! kinematics (a few `sin`/`cos` per step) and the camera noise (each arm's own generator,
+//! seeded as the scalar twin's) run per arm with the scalar twin's functions.
+//!
+//! Every arm's result is bit for bit the scalar twin's stepped alone, whatever the batch size
+//! and the number of threads (`tests/batch.rs`).
+
+use crate::lanes::{F64x8, Real, LANES};
+use crate::{measure, tip_of, ArmState, Twin, TwinConfig, TwinConfigError};
+use pcm_core::{
+    check_batch, check_finite, BatchDynamics, Dynamics, DynamicsError, Position, Pressures,
+    N_MUSCLES,
+};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+/// Groups of [`LANES`] arms per rayon task: batches of at most this many groups are stepped on
+/// the calling thread.
+const PAR_GROUPS: usize = 4;
+
+/// [`LANES`] arms: the state across arms, and each arm's noise generator.
+#[derive(Debug, Clone)]
+struct Group {
+    st: ArmState<F64x8>,
+    rng: Vec<ChaCha8Rng>,
+}
+
+/// B physics twins of one configuration, stepped together: structure-of-arrays state in groups
+/// of [`LANES`] arms (vectorised), groups in parallel over rayon. Arm b behaves exactly as a
+/// [`Twin`] of the same configuration that was reset and stepped alone with arm b's calls.
+#[derive(Debug, Clone)]
+pub struct TwinBatch {
+    /// A scalar twin of the configuration: the constants, and the reset of one arm.
+    template: Twin,
+    len: usize,
+    groups: Vec<Group>,
+}
+
+impl TwinBatch {
+    /// `n` twins of configuration `cfg`, each as [`Twin::new`] builds it (at rest).
+    pub fn new(cfg: TwinConfig, n: usize) -> Result<Self, TwinConfigError> {
+        Ok(Self::from_twin(&Twin::new(cfg)?, n))
+    }
+
+    /// `n` copies of `twin` (its configuration and its current state).
+    pub fn from_twin(twin: &Twin, n: usize) -> Self {
+        let mut batch = Self {
+            template: twin.clone(),
+            len: n,
+            groups: Vec::new(),
+        };
+        let (st, rng) = twin.state();
+        let rest = ArmState::<F64x8>::rest(twin.period().mech.l0);
+        batch.groups = (0..n.div_ceil(LANES))
+            .map(|_| Group {
+                st: rest,
+                rng: vec![rng.clone(); LANES],
+            })
+            .collect();
+        for arm in 0..n {
+            batch.set_lane(arm, st, rng);
+        }
+        batch
+    }
+
+    /// The configuration of every arm.
+    pub fn config(&self) -> &TwinConfig {
+        self.template.config()
+    }
+
+    /// Actual muscle pressures of arm `arm` (kPa), as [`Twin::pressures`].
+    pub fn pressures(&self, arm: usize) -> Option<Pressures> {
+        (arm < self.len).then(|| {
+            let (g, l) = (arm / LANES, arm % LANES);
+            self.groups[g].st.pressure.map(|v| v.0[l])
+        })
+    }
+
+    /// Noise-free tip of arm `arm` (mm), as [`Twin::true_tip`].
+    pub fn true_tip(&self, arm: usize) -> Option<Position> {
+        (arm < self.len).then(|| {
+            let (g, l) = (arm / LANES, arm % LANES);
+            let q = self.groups[g].st.q.map(|s| s.map(|v| v.0[l]));
+            tip_of(&q, self.template.period().mech.d)
+        })
+    }
+
+    fn set_lane(&mut self, arm: usize, st: &ArmState<f64>, rng: &ChaCha8Rng) {
+        let (g, l) = (arm / LANES, arm % LANES);
+        let group = &mut self.groups[g];
+        for i in 0..N_MUSCLES {
+            group.st.pressure[i].0[l] = st.pressure[i];
+            group.st.prev_command[i].0[l] = st.prev_command[i];
+            group.st.z[i].0[l] = st.z[i];
+        }
+        for sec in 0..2 {
+            for k in 0..3 {
+                group.st.q[sec][k].0[l] = st.q[sec][k];
+            }
+        }
+        group.rng[l] = rng.clone();
+    }
+
+    /// One control period of one group; `cmds` and `out` hold its arms (≤ [`LANES`]).
+    fn step_group(template: &Twin, group: &mut Group, cmds: &[Pressures], out: &mut [Position]) {
+        let p_max = template.config().p_max_kpa;
+        let noise = template.config().noise_mm;
+        // Lanes past the last arm keep a zero command (their results are not used).
+        let mut cmd = [F64x8::splat(0.0); N_MUSCLES];
+        for (l, c) in cmds.iter().enumerate() {
+            for i in 0..N_MUSCLES {
+                cmd[i].0[l] = c[i].clamp(0.0, p_max);
+            }
+        }
+        let period = template.period();
+        period.advance(&mut group.st, &cmd);
+        for (l, (pos, rng)) in out.iter_mut().zip(&mut group.rng).enumerate() {
+            let q = group.st.q.map(|s| s.map(|v| v.0[l]));
+            *pos = measure(tip_of(&q, period.mech.d), noise, rng);
+        }
+    }
+}
+
+impl BatchDynamics for TwinBatch {
+    fn len(&self) -> usize {
+        self.len
+    }
+
+    fn dt(&self) -> f64 {
+        self.template.dt()
+    }
+
+    fn p_max(&self) -> f64 {
+        self.template.p_max()
+    }
+
+    /// Reset arm `arm` as [`Twin::reset`] (the scalar twin's reset, copied into the lane).
+    fn reset_arm(
+        &mut self,
+        arm: usize,
+        pressures: &Pressures,
+        seed: u64,
+    ) -> Result<Position, DynamicsError> {
+        if arm >= self.len {
+            return Err(DynamicsError::ArmIndex {
+                index: arm,
+                len: self.len,
+            });
+        }
+        let pos = self.template.reset(pressures, seed)?;
+        let (st, rng) = self.template.state();
+        let (st, rng) = (*st, rng.clone());
+        self.set_lane(arm, &st, &rng);
+        Ok(pos)
+    }
+
+    /// Step every arm. A command with NaN or ±∞ is rejected as [`Twin::step`] rejects it (the
+    /// first such arm's error), and then no arm is stepped.
+    fn step_all(
+        &mut self,
+        commands: &[Pressures],
+        positions: &mut [Position],
+    ) -> Result<(), DynamicsError> {
+        check_batch(self.len, commands.len(), positions.len())?;
+        for c in commands {
+            check_finite("command", c)?;
+        }
+        let template = &self.template;
+        if self.groups.len() <= PAR_GROUPS {
+            self.groups
+                .iter_mut()
+                .zip(commands.chunks(LANES))
+                .zip(positions.chunks_mut(LANES))
+                .for_each(|((g, c), p)| Self::step_group(template, g, c, p));
+        } else {
+            self.groups
+                .par_iter_mut()
+                .zip(commands.par_chunks(LANES))
+                .zip(positions.par_chunks_mut(LANES))
+                .with_min_len(PAR_GROUPS)
+                .for_each(|((g, c), p)| Self::step_group(template, g, c, p));
+        }
+        Ok(())
+    }
+}
