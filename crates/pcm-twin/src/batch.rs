@@ -35,8 +35,9 @@ struct Group {
 /// [`Twin`] of the same configuration that was reset and stepped alone with arm b's calls.
 #[derive(Debug, Clone)]
 pub struct TwinBatch {
-    /// A scalar twin of the configuration: the constants, and the reset of one arm.
-    template: Twin,
+    /// A scalar twin of the configuration: the constants, and the reset of one arm (boxed:
+    /// the batch itself stays a few words).
+    template: Box<Twin>,
     len: usize,
     groups: Vec<Group>,
 }
@@ -50,7 +51,7 @@ impl TwinBatch {
     /// `n` copies of `twin` (its configuration and its current state).
     pub fn from_twin(twin: &Twin, n: usize) -> Self {
         let mut batch = Self {
-            template: twin.clone(),
+            template: Box::new(twin.clone()),
             len: n,
             groups: Vec::new(),
         };
