@@ -7,10 +7,9 @@ use std::path::{Path, PathBuf};
 
 use pcm_core::{BatchDynamics, Dynamics, DynamicsError, Position, Pressures};
 use pcm_surrogate::{Surrogate, SurrogateBatch};
-use pcm_twin::{Twin, TwinConfig};
+use pcm_twin::{Twin, TwinBatch, TwinConfig};
 
 use crate::error::EnvError;
-use crate::ParBatch;
 
 /// A loaded backend: the twin (with its configuration) or a surrogate, plus the twin
 /// configuration that defines the reachable workspace for task sampling (a surrogate imitates
@@ -101,12 +100,13 @@ impl DynamicsSource {
         }
     }
 
-    /// `n` arms stepped together: twins in parallel chunks ([`ParBatch`]) or the surrogate's
-    /// native batch (one forward pass for all arms).
+    /// `n` arms stepped together: the batched twin ([`TwinBatch`]: structure of arrays,
+    /// vectorised over arms, parallel over groups; every arm bit for bit the scalar twin) or
+    /// the surrogate's native batch (one forward pass for all arms).
     pub fn batch(&self, n: usize) -> Result<AnyBatch, EnvError> {
         match self {
             Self::Twin(c) | Self::Plant { config: c, .. } => {
-                Ok(AnyBatch::Twin(ParBatch::new(Twin::new(c.clone())?, n)))
+                Ok(AnyBatch::Twin(TwinBatch::new(c.clone(), n)?))
             }
             Self::Surrogate { model, .. } => Ok(AnyBatch::Surrogate(Box::new(model.batch(n)))),
         }
@@ -148,11 +148,11 @@ impl Dynamics for AnyArm {
     }
 }
 
-/// B arms stepped together: twins in parallel chunks, or the surrogate's batched forward pass.
+/// B arms stepped together: the batched twin, or the surrogate's batched forward pass.
 #[derive(Debug, Clone)]
 pub enum AnyBatch {
-    /// Twins, stepped in parallel chunks over rayon.
-    Twin(ParBatch<Twin>),
+    /// Twins, stepped together in SIMD groups, the groups in parallel over rayon.
+    Twin(TwinBatch),
     /// The surrogate's native batch (one matrix product per gate block per step).
     Surrogate(Box<SurrogateBatch>),
 }

@@ -35,7 +35,8 @@
 //! # Vectorised environment (rollouts)
 //!
 //! [`VecEnv`] holds B arms with their own tasks over one [`pcm_core::BatchDynamics`] (the
-//! surrogate's native batch, or [`ParBatch`] of twins stepped in parallel), and steps them all
+//! surrogate's native batch, the batched twin [`pcm_twin::TwinBatch`], or [`ParBatch`] of any
+//! cloneable single-arm backend stepped in parallel), and steps them all
 //! in one call without allocating:
 //!
 //! ```

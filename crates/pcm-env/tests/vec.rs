@@ -244,3 +244,19 @@ fn vec_env_equals_single_envs_on_the_surrogate_batch() {
         );
     }
 }
+
+#[test]
+fn vec_env_equals_single_envs_on_the_batched_twin() {
+    // The backend that `DynamicsSource::batch` gives for the twin: 70 arms = 9 SIMD groups, so
+    // the parallel path runs, and a partly filled last group.
+    let twin = Twin::default();
+    for (n, mode) in [(70, Autoreset::NextStep), (3, Autoreset::SameStep)] {
+        compare(
+            twin.clone(),
+            pcm_twin::TwinBatch::new(twin.config().clone(), n).unwrap(),
+            mode,
+            ObsMode::PressuresPosition,
+            12,
+        );
+    }
+}
