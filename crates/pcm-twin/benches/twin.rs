@@ -67,6 +67,25 @@ fn batch(c: &mut Criterion) {
     g.finish();
 }
 
+/// The batched twin on one core: B = 32 (4 groups, stepped on the calling thread), beside
+/// the scalar twin's `twin/1000 control steps`.
+fn batch_one_thread(c: &mut Criterion) {
+    let mut g = c.benchmark_group("batch1");
+    g.throughput(Throughput::Elements(32));
+    let cmds: Vec<Vec<Pressures>> = (0..7).map(|k| commands(k, 32)).collect();
+    g.bench_function("TwinBatch B=32, one thread", |b| {
+        let mut batch = TwinBatch::new(TwinConfig::default(), 32).unwrap();
+        let mut pos = vec![[0.0; 3]; 32];
+        let mut k = 0;
+        b.iter(|| {
+            k = (k + 1) % cmds.len();
+            batch.step_all(black_box(&cmds[k]), &mut pos).unwrap();
+            black_box(&pos);
+        })
+    });
+    g.finish();
+}
+
 fn twin_step(c: &mut Criterion) {
     let mut g = c.benchmark_group("twin");
     g.throughput(Throughput::Elements(1000));
@@ -95,5 +114,5 @@ fn twin_step(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, twin_step, batch);
+criterion_group!(benches, twin_step, batch, batch_one_thread);
 criterion_main!(benches);
