@@ -399,20 +399,9 @@ fn plot(file: &LogFile, summary: &LogSummary, spec: &str, out: &Path) -> anyhow:
             }
             pcm_core::fsio::write_atomic(out, |w| w.write_all(text.as_bytes()))?;
         }
-        "png" => {
-            let dir = match out.parent() {
-                Some(d) if !d.as_os_str().is_empty() => d,
-                _ => Path::new("."),
-            };
-            let tmp = tempfile::Builder::new()
-                .prefix(".pcm-tmp-")
-                .suffix(".png")
-                .tempfile_in(dir)
-                .with_context(|| {
-                    format!("cannot create a temporary file next to {}", out.display())
-                })?;
+        "png" => crate::paths::write_png_atomic(out, |tmp| {
             let labelled = draw(
-                plotters::prelude::BitMapBackend::new(tmp.path(), SIZE),
+                plotters::prelude::BitMapBackend::new(tmp, SIZE),
                 &series,
                 &title,
                 true,
@@ -420,23 +409,15 @@ fn plot(file: &LogFile, summary: &LogSummary, spec: &str, out: &Path) -> anyhow:
             if let Err(e) = labelled {
                 eprintln!("note: no usable font for labels ({e}); drawing the figure without text");
                 draw(
-                    plotters::prelude::BitMapBackend::new(tmp.path(), SIZE),
+                    plotters::prelude::BitMapBackend::new(tmp, SIZE),
                     &series,
                     &title,
                     false,
                 )
                 .map_err(anyhow::Error::msg)?;
             }
-            // tempfile creates 0600; a figure is for sharing.
-            #[cfg(unix)]
-            {
-                use std::os::unix::fs::PermissionsExt;
-                std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(0o644))
-                    .with_context(|| format!("cannot set permissions of {}", out.display()))?;
-            }
-            tmp.persist(out)
-                .with_context(|| format!("cannot write {}", out.display()))?;
-        }
+            Ok(())
+        })?,
         _ => bail!(
             "-o {}: the plot file must end in .png or .svg",
             out.display()

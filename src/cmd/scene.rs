@@ -166,33 +166,12 @@ pub fn render(frames: &[&SceneFrame], start_ns: u64, out: &Path) -> anyhow::Resu
             }
             pcm_core::fsio::write_atomic(out, |w| w.write_all(text.as_bytes()))?;
         }
-        "png" => {
-            // Drawn into a temporary file next to `out`, then renamed: never a partial PNG.
-            let dir = match out.parent() {
-                Some(d) if !d.as_os_str().is_empty() => d,
-                _ => Path::new("."),
-            };
-            let tmp = tempfile::Builder::new()
-                .prefix(".pcm-tmp-")
-                .suffix(".png")
-                .tempfile_in(dir)
-                .with_context(|| {
-                    format!("cannot create a temporary file next to {}", out.display())
-                })?;
-            {
-                let root = BitMapBackend::new(tmp.path(), size).into_drawing_area();
-                draw(&root, frames, start_ns)?;
-                root.present().context("writing the PNG")?;
-            }
-            #[cfg(unix)]
-            {
-                use std::os::unix::fs::PermissionsExt;
-                std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(0o644))
-                    .with_context(|| format!("cannot set permissions of {}", out.display()))?;
-            }
-            tmp.persist(out)
-                .with_context(|| format!("cannot write {}", out.display()))?;
-        }
+        "png" => crate::paths::write_png_atomic(out, |tmp| {
+            let root = BitMapBackend::new(tmp, size).into_drawing_area();
+            draw(&root, frames, start_ns)?;
+            root.present().context("writing the PNG")?;
+            Ok(())
+        })?,
         _ => bail!(
             "-o {}: the scene file must end in .png or .svg",
             out.display()

@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -21,7 +19,7 @@ import pytest
 mcap_reader = pytest.importorskip("mcap.reader")
 jsonschema = pytest.importorskip("jsonschema")
 
-REPO = Path(__file__).resolve().parents[3]
+from pcm_paths import pcm_bin, sample_log_bin  # noqa: E402
 SPEC_TOPICS = {
     "/pcm/command",
     "/pcm/pressure",
@@ -35,38 +33,6 @@ SPEC_TOPICS = {
 # The arm's Foxglove scene (SPEC §13), written by the commands that run the twin or the arm.
 FOXGLOVE_TOPICS = {"/scene", "/tf"}
 NON_FINITE = {"NaN", "Infinity", "-Infinity"}
-
-
-def pcm_bin() -> Path | None:
-    env = os.environ.get("PCM_BIN")
-    if env:
-        return Path(env)
-    for profile in ("release", "debug"):
-        p = REPO / "target" / profile / "pcm"
-        if p.exists():
-            return p
-    return None
-
-
-def sample_log_bin() -> Path | None:
-    """The pcm-log `sample_log` example next to the pcm binary, built if needed."""
-    candidates = []
-    pcm = pcm_bin()
-    if pcm is not None:
-        candidates.append(pcm.parent / "examples" / "sample_log")
-    candidates += [REPO / "target" / p / "examples" / "sample_log" for p in ("debug", "release")]
-    for c in candidates:
-        if c.exists():
-            return c
-    if shutil.which("cargo") is None:
-        return None
-    subprocess.run(
-        ["cargo", "build", "-q", "-p", "pcm-log", "--example", "sample_log"],
-        cwd=REPO,
-        check=True,
-    )
-    built = REPO / "target" / "debug" / "examples" / "sample_log"
-    return built if built.exists() else None
 
 
 def babble_command(out_dir: Path) -> list[str] | None:

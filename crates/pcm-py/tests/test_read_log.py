@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 import subprocess
 import warnings
 from pathlib import Path
@@ -21,35 +19,7 @@ import pytest
 
 import pcm
 
-REPO = Path(__file__).resolve().parents[3]
-
-
-def pcm_bin() -> Path | None:
-    env = os.environ.get("PCM_BIN")
-    if env:
-        return Path(env)
-    for profile in ("release", "debug"):
-        p = REPO / "target" / profile / "pcm"
-        if p.exists():
-            return p
-    return None
-
-
-def sample_log_bin() -> Path | None:
-    candidates = []
-    exe = pcm_bin()
-    if exe is not None:
-        candidates.append(exe.parent / "examples" / "sample_log")
-    candidates += [REPO / "target" / p / "examples" / "sample_log" for p in ("debug", "release")]
-    for c in candidates:
-        if c.exists():
-            return c
-    if shutil.which("cargo") is None:
-        return None
-    subprocess.run(["cargo", "build", "-q", "-p", "pcm-log", "--example", "sample_log"],
-                   cwd=REPO, check=True)
-    built = REPO / "target" / "debug" / "examples" / "sample_log"
-    return built if built.exists() else None
+from pcm_paths import pcm_bin, sample_log_bin  # noqa: E402
 
 
 @pytest.fixture(scope="module", params=["zstd", "none"])

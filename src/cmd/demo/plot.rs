@@ -452,25 +452,14 @@ pub fn write(dir: &Path, stem: &str, fig: &Figure) -> anyhow::Result<()> {
         .with_context(|| format!("cannot write {}", svg_path.display()))?;
 
     let png_path = dir.join(format!("{stem}.png"));
-    let tmp = tempfile::Builder::new()
-        .prefix(".pcm-tmp-")
-        .suffix(".png")
-        .tempfile_in(dir)
-        .with_context(|| format!("cannot create a temporary file in {}", dir.display()))?;
-    if draw_figure(BitMapBackend::new(tmp.path(), fig.size), fig, true).is_err() {
-        draw_figure(BitMapBackend::new(tmp.path(), fig.size), fig, false)
-            .map_err(anyhow::Error::msg)
-            .with_context(|| format!("cannot draw {}", png_path.display()))?;
-    }
-    // tempfile creates 0600; a figure is for sharing.
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(0o644))
-            .with_context(|| format!("cannot set permissions of {}", png_path.display()))?;
-    }
-    tmp.persist(&png_path)
-        .with_context(|| format!("cannot write {}", png_path.display()))?;
+    crate::paths::write_png_atomic(&png_path, |tmp| {
+        if draw_figure(BitMapBackend::new(tmp, fig.size), fig, true).is_err() {
+            draw_figure(BitMapBackend::new(tmp, fig.size), fig, false)
+                .map_err(anyhow::Error::msg)
+                .with_context(|| format!("cannot draw {}", png_path.display()))?;
+        }
+        Ok(())
+    })?;
     Ok(())
 }
 
