@@ -358,6 +358,8 @@ fn check_babble_and_control_against_the_emulator() {
         &emu,
         &[
             "finetune",
+            "--method",
+            "reinforce",
             "--policy",
             "policy",
             "--target",
@@ -382,10 +384,29 @@ fn check_babble_and_control_against_the_emulator() {
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["updates"].as_array().unwrap().len(), 2);
+    // 3 trajectories and an evaluation per update, every one an `/episode` in the log.
+    assert_eq!(v["episodes"], 8);
     let (tuned, _) = pcm_maml::checkpoint::load(&d.join("ft")).unwrap();
     assert_ne!(tuned.params(), pol.params());
-    // The same update as `pcm adapt`: after one update the exploration schedule's log-std.
-    let want = pcm_maml::AdaptConfig::default().log_std_at(1) as f32;
+    // The same update as `pcm adapt`, converge and stay: the best evaluated policy comes back,
+    // with the exploration schedule's log-std of its update.
+    let returned = v["returned_update"].as_u64().unwrap() as usize;
+    let errs: Vec<f64> = v["updates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|u| {
+            let e = &u["final_error_mm"];
+            (0..3)
+                .map(|k| e[k].as_f64().unwrap().abs())
+                .fold(0.0, f64::max)
+        })
+        .collect();
+    assert!(
+        errs.iter().all(|&e| errs[returned] <= e),
+        "{errs:?}, returned {returned}"
+    );
+    let want = pcm_maml::AdaptConfig::default().log_std_at(returned) as f32;
     let ls = &tuned.params()[tuned.log_std_offset()..];
     assert!(
         ls.iter().all(|&l| (l - want).abs() < 1e-6),
@@ -796,4 +817,122 @@ fn sigint_then_sigterm_during_an_episode_vent_verify_and_exit_130() {
 fn a_sighup_during_an_episode_vents_verifies_and_exits_129() {
     let s = interrupt_control(&["HUP"]);
     assert_vented_and_verified(&s, "SIGHUP", 129);
+}
+
+/// The default fine-tuning method end to end on an emulated lab arm the policy never saw
+/// (arms/stiff.toml: bending stiffness +30 %): a policy adapted on the default twin, then
+/// target-shift rounds on the arm with the default twin as the model, interrupted by its budget
+/// and resumed with a larger one. The arm's error fell, the resumed run continued the same
+/// rounds, every episode and round is in the logs, and every frame the arm received stayed
+/// within the limits.
+#[test]
+fn finetune_target_shift_on_a_stiff_arm_lowers_its_error_and_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let cfg = write_config(d);
+    // Ten episodes with refits between them, next to the other emulator tests on 2 cores: give
+    // a descheduled emulator longer to answer than the 30 ms of the signal tests.
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    std::fs::write(
+        &cfg,
+        text.replace("request_timeout_ms = 30", "request_timeout_ms = 150"),
+    )
+    .unwrap();
+    let stiff = Path::new(env!("CARGO_MANIFEST_DIR")).join("arms/stiff.toml");
+    let target = "0,80,740";
+    let out = Command::cargo_bin("pcm")
+        .unwrap()
+        .current_dir(d)
+        .args([
+            "adapt",
+            "--init",
+            "random",
+            "--dynamics",
+            "twin",
+            "--target",
+            target,
+        ])
+        .args([
+            "--updates",
+            "30",
+            "--json",
+            "--log",
+            "a.mcap",
+            "--save",
+            "policy",
+        ])
+        .timeout(Duration::from_secs(120))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    let emu = start_emulator(d, &cfg, &["--twin", stiff.to_str().unwrap()]);
+    let finetune = |extra: &[&str], log: &str| {
+        let mut args = vec![
+            "finetune",
+            "--policy",
+            "policy",
+            "--surrogate",
+            "twin",
+            "--target",
+            target,
+            "--out",
+            "ft",
+            "--json",
+            "--log",
+            log,
+        ];
+        args.extend_from_slice(extra);
+        let out = run_hw(d, &cfg, &emu, &args).output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let first = finetune(&["--episodes", "3"], "f1.mcap");
+    assert_eq!(first["method"], "target_shift");
+    assert_eq!(first["episodes"], 3);
+    assert!(d.join("ft/finetune-state.json").exists());
+    let second = finetune(&["--resume", "--episodes", "10"], "f2.mcap");
+    let rounds = second["rounds"].as_array().unwrap();
+    assert!(rounds.len() > 3, "{second}");
+    // The resumed run continued the first one's rounds.
+    assert_eq!(&rounds[..3], first["rounds"].as_array().unwrap().as_slice());
+    let err = |r: &serde_json::Value| r["max_abs_error_mm"].as_f64().unwrap();
+    let start = err(&rounds[0]);
+    let best = rounds.iter().map(err).fold(f64::INFINITY, f64::min);
+    assert!(
+        best < 0.5 * start && start > 3.0,
+        "the arm's error fell from {start:.2} mm to only {best:.2} mm"
+    );
+    // The saved policy is the best round's.
+    let b = second["best"]["round"].as_u64().unwrap() as usize;
+    assert_eq!(err(&rounds[b]), best);
+    let episodes_this_run = second["episodes_this_run"].as_u64().unwrap();
+    assert_eq!(episodes_this_run, second["episodes"].as_u64().unwrap() - 3);
+    let file = pcm_log::LogFile::open(d.join("f2.mcap")).unwrap();
+    let (mut episodes, mut refits) = (0, 0);
+    for m in file.messages() {
+        let m = m.unwrap();
+        match m.topic() {
+            "/pcm/episode" => episodes += 1,
+            "/train/metrics" => {
+                let v = m.json().unwrap();
+                if v.to_string().contains("target-shift") {
+                    refits += 1;
+                }
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(episodes as u64, episodes_this_run);
+    assert_eq!(refits, rounds.len() - 3);
+    wait_for_vented(&emu.record);
+    check_record(&emu.record);
 }

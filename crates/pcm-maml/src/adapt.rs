@@ -72,6 +72,21 @@ pub struct AdaptConfig {
     pub log_std_final: f64,
     /// U: length of the anneal in updates.
     pub log_std_anneal_updates: usize,
+    /// Converge and stay: return the best policy the evaluations saw (the lowest max-abs final
+    /// error; the first of equals) instead of the last. Every update is still taken and
+    /// recorded; [`AdaptSummary`]'s final figures are those of the returned policy.
+    pub keep_best: bool,
+    /// Updates without a new best evaluation after which the policy reverts to the best, the
+    /// step (Adam's `lr` and SGD's `alpha`) is multiplied by `shrink` and Adam's moments are
+    /// reset (0: never).
+    pub patience: usize,
+    /// Factor on the step at each such shrink, in (0, 1].
+    pub shrink: f64,
+    /// Stop (converged) at the shrink after this many (0: never stop on shrinks).
+    pub max_shrinks: usize,
+    /// Stop (converged) as soon as an evaluation's max-abs final error is ≤ this, mm (0: never).
+    /// On a plant every update costs `trajectories` episodes: stopping there saves arm time.
+    pub stop_error_mm: f64,
     /// Seed of the sampling noise and the environment noise.
     pub seed: u64,
 }
@@ -92,6 +107,11 @@ impl Default for AdaptConfig {
             log_std_start: -1.5,
             log_std_final: -3.5,
             log_std_anneal_updates: 20,
+            keep_best: true,
+            patience: 0,
+            shrink: 0.5,
+            max_shrinks: 0,
+            stop_error_mm: 0.0,
             seed: 0,
         }
     }
@@ -124,6 +144,16 @@ impl AdaptConfig {
             if !(v.is_finite() && (-20.0..=5.0).contains(&v)) {
                 return bad(f, v.to_string(), "a log-std in [-20, 5]");
             }
+        }
+        if !(self.shrink.is_finite() && self.shrink > 0.0 && self.shrink <= 1.0) {
+            return bad("shrink", self.shrink.to_string(), "a factor in (0, 1]");
+        }
+        if !(self.stop_error_mm.is_finite() && self.stop_error_mm >= 0.0) {
+            return bad(
+                "stop_error_mm",
+                self.stop_error_mm.to_string(),
+                "a finite error ≥ 0 mm (0: off)",
+            );
         }
         check_discount(self.gamma, self.gae_lambda)?;
         Ok(())
@@ -161,15 +191,21 @@ pub struct AdaptSummary {
     /// First update at which the 5-update moving average of the sampled return has closed 95 %
     /// of the gap between its first and best values.
     pub updates_to_plateau: usize,
-    /// Final error of the last policy per axis, mm.
+    /// Final error of the returned policy per axis, mm: the best evaluated with
+    /// [`AdaptConfig::keep_best`], else the last.
     pub final_error_mm: [f64; 3],
     /// Its max abs error, mm.
     pub max_abs_error_mm: f64,
     /// Its Euclidean error, mm.
     pub euclidean_error_mm: f64,
+    /// Index into `records` of the returned policy.
+    pub returned: usize,
+    /// Why the adaptation stopped before its last update (`None`: it ran them all).
+    pub stopped: Option<StopReason>,
     /// Wall time of the whole adaptation, s.
     pub wall_s: f64,
-    /// Tip positions of the final evaluation episode (for the position/error-vs-step figures).
+    /// Tip positions of the returned policy's evaluation episode (for the position/error-vs-step
+    /// figures).
     pub final_positions: Vec<Position>,
 }
 
@@ -214,14 +250,57 @@ pub fn evaluate<E: BatchDynamics, T: Float>(
     ))
 }
 
+/// What an evaluation of the current policy means for the procedure ([`Adapter::evaluated`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    /// Take the next update on a batch sampled with the policy that was evaluated.
+    Continue,
+    /// `patience` evaluations without a new best: the policy was reverted to the best and the
+    /// step shrunk. The batch sampled before the revert is stale: sample a new one, no update.
+    Reverted,
+    /// Converged: stop adapting.
+    Converged(StopReason),
+}
+
+/// Why an adaptation stopped before its last update.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// An evaluation reached [`AdaptConfig::stop_error_mm`].
+    ErrorReached,
+    /// [`AdaptConfig::max_shrinks`] shrinks of the step brought no new best.
+    NoImprovement,
+}
+
+#[derive(Debug, Clone)]
+struct Best<T> {
+    params: Vec<T>,
+    update: usize,
+    max_abs_error_mm: f64,
+}
+
 /// One adaptation update after another on batches of trajectories, whoever collects them: the
-/// optimiser state and the exploration schedule of [`AdaptConfig`]. [`adapt`] drives it over a
-/// [`VecEnv`]; `pcm run-hw finetune` over episodes run one after another on the real arm.
+/// optimiser state, the exploration schedule and the converge-and-stay rule of
+/// [`AdaptConfig`]. [`adapt`] drives it over a [`VecEnv`]; `pcm run-hw finetune` over episodes
+/// run one after another on the real arm.
+///
+/// Converge and stay (the plant issue's update, one for every caller): after each evaluation
+/// the caller reports the policy's max-abs final error e_u to [`Adapter::evaluated`]. The best
+/// policy so far, argmin_u e_u, is kept; after `patience` evaluations without a new best the
+/// policy reverts to it, the step shrinks by `shrink` (η ← shrink·η, Adam's moments reset), and
+/// after `max_shrinks` such shrinks, or once e_u ≤ `stop_error_mm`, the procedure has
+/// converged. [`Adapter::finish`] puts the best policy back (with `keep_best`), so what a
+/// procedure returns is the best it evaluated, not wherever the last noisy step left it.
 #[derive(Debug, Clone)]
 pub struct Adapter<T: Float> {
     cfg: AdaptConfig,
     adam: Adam<T>,
     update: usize,
+    step_scale: f64,
+    best: Option<Best<T>>,
+    since_best: usize,
+    shrinks: usize,
 }
 
 impl<T: Float> Adapter<T> {
@@ -240,6 +319,10 @@ impl<T: Float> Adapter<T> {
             cfg: cfg.clone(),
             adam,
             update: 0,
+            step_scale: 1.0,
+            best: None,
+            since_best: 0,
+            shrinks: 0,
         };
         a.schedule(pol);
         Ok(a)
@@ -253,11 +336,82 @@ impl<T: Float> Adapter<T> {
         }
     }
 
+    /// Number of updates taken so far.
+    pub fn updates(&self) -> usize {
+        self.update
+    }
+
+    /// The factor the shrinks have put on the step so far (1 before any).
+    pub fn step_scale(&self) -> f64 {
+        self.step_scale
+    }
+
+    /// The best evaluation so far: (the number of updates its policy had taken, its max-abs
+    /// error in mm).
+    pub fn best(&self) -> Option<(usize, f64)> {
+        self.best.as_ref().map(|b| (b.update, b.max_abs_error_mm))
+    }
+
+    /// Report the evaluation of `pol` as it is now (after [`Adapter::updates`] updates): its
+    /// max-abs final error in mm. Keeps it if it is the best so far; applies the patience,
+    /// shrink and stop rules of the converge-and-stay update (see the type's docs). A
+    /// non-finite error is never the best.
+    pub fn evaluated(&mut self, pol: &mut GaussianMlp<T>, max_abs_error_mm: f64) -> Verdict {
+        let better = max_abs_error_mm.is_finite()
+            && self
+                .best
+                .as_ref()
+                .is_none_or(|b| max_abs_error_mm < b.max_abs_error_mm);
+        if better {
+            self.best = Some(Best {
+                params: pol.params().to_vec(),
+                update: self.update,
+                max_abs_error_mm,
+            });
+            self.since_best = 0;
+        } else {
+            self.since_best += 1;
+        }
+        let c = &self.cfg;
+        if c.stop_error_mm > 0.0 && max_abs_error_mm <= c.stop_error_mm {
+            return Verdict::Converged(StopReason::ErrorReached);
+        }
+        if c.patience > 0 && self.since_best >= c.patience {
+            if c.max_shrinks > 0 && self.shrinks >= c.max_shrinks {
+                return Verdict::Converged(StopReason::NoImprovement);
+            }
+            if let Some(b) = &self.best {
+                pol.params_mut().copy_from_slice(&b.params);
+            }
+            self.step_scale *= c.shrink;
+            self.adam.set_lr(c.lr * self.step_scale);
+            self.adam.reset();
+            self.shrinks += 1;
+            self.since_best = 0;
+            self.schedule(pol);
+            return Verdict::Reverted;
+        }
+        Verdict::Continue
+    }
+
+    /// End the procedure: with `keep_best`, put the best evaluated policy into `pol`. Returns
+    /// the number of updates the returned policy had taken (`None`: nothing was evaluated, or
+    /// `keep_best` is off and `pol` is the last policy).
+    pub fn finish(&self, pol: &mut GaussianMlp<T>) -> Option<usize> {
+        if !self.cfg.keep_best {
+            return None;
+        }
+        let b = self.best.as_ref()?;
+        pol.params_mut().copy_from_slice(&b.params);
+        Some(b.update)
+    }
+
     /// One update on trajectories sampled with `pol`: returns, baseline, advantages
     /// ([`AdaptConfig::advantage_norm`]), ∇L_in, then the SGD step θ − α∇L_in for the first
-    /// `sgd_first` updates (or always with [`Optimizer::Sgd`]) and Adam otherwise; then the
-    /// scheduled log-std of the next update. A non-finite loss or gradient never reaches the
-    /// policy: the step is skipped (returns `false`) and the schedule still advances.
+    /// `sgd_first` updates (or always with [`Optimizer::Sgd`]) and Adam otherwise, both scaled
+    /// by the shrinks so far; then the scheduled log-std of the next update. A non-finite loss
+    /// or gradient never reaches the policy: the step is skipped (returns `false`) and the
+    /// schedule still advances.
     pub fn update(&mut self, pol: &mut GaussianMlp<T>, batch: &Rollout) -> Result<bool, MamlError> {
         let c = &self.cfg;
         let samples = batch.to_samples::<T>(c.gamma, c.gae_lambda, c.advantage_norm)?;
@@ -265,7 +419,7 @@ impl<T: Float> Adapter<T> {
         let finite = inner.loss.is_finite() && pcm_num::all_finite(&inner.grad);
         if finite {
             if self.update < c.sgd_first || c.optimizer == Optimizer::Sgd {
-                let p = sgd_params(pol.params(), &inner.grad, c.alpha);
+                let p = sgd_params(pol.params(), &inner.grad, c.alpha * self.step_scale);
                 pol.params_mut().copy_from_slice(&p);
             } else {
                 self.adam.step(pol.params_mut(), &inner.grad)?;
@@ -279,13 +433,27 @@ impl<T: Float> Adapter<T> {
 
 /// Adapt `pol` in place to the task of `env` (whose B arms all carry the target; B =
 /// `cfg.trajectories`), evaluating on arm 0 of `eval_env` after every update. `on_update` sees
-/// every record as it is made (progress output).
+/// every record as it is made (progress output). With `keep_best` `pol` ends as the best
+/// evaluated policy; with `patience`, `max_shrinks` or `stop_error_mm` the converge-and-stay
+/// rule of [`Adapter`] may stop it before `cfg.updates`.
 pub fn adapt<B: BatchDynamics, E: BatchDynamics, T: Float>(
     pol: &mut GaussianMlp<T>,
     env: &mut VecEnv<B>,
     eval_env: &mut VecEnv<E>,
     cfg: &AdaptConfig,
     mut on_update: impl FnMut(&UpdateRecord),
+) -> Result<AdaptSummary, MamlError> {
+    adapt_with(pol, env, eval_env, cfg, |r, _| on_update(r))
+}
+
+/// [`adapt()`], with `on_update` also seeing the policy each record evaluated (to snapshot
+/// what a procedure stopped at that point would return, as the plant benchmarks do).
+pub fn adapt_with<B: BatchDynamics, E: BatchDynamics, T: Float>(
+    pol: &mut GaussianMlp<T>,
+    env: &mut VecEnv<B>,
+    eval_env: &mut VecEnv<E>,
+    cfg: &AdaptConfig,
+    mut on_update: impl FnMut(&UpdateRecord, &GaussianMlp<T>),
 ) -> Result<AdaptSummary, MamlError> {
     if env.len() != cfg.trajectories {
         return Err(MamlError::Config(format!(
@@ -298,8 +466,9 @@ pub fn adapt<B: BatchDynamics, E: BatchDynamics, T: Float>(
     let mut adapter = Adapter::new(cfg, pol)?;
     let start = Instant::now();
     let eval_seed = derive_seed(cfg.seed, &[u64::MAX]);
-    let mut records = Vec::with_capacity(cfg.updates + 1);
-    let mut final_positions = Vec::new();
+    let mut records: Vec<UpdateRecord> = Vec::with_capacity(cfg.updates + 1);
+    let mut positions_of = Vec::with_capacity(cfg.updates + 1);
+    let mut stopped = None;
     for u in 0..=cfg.updates {
         let batch = rollout(
             env,
@@ -313,20 +482,39 @@ pub fn adapt<B: BatchDynamics, E: BatchDynamics, T: Float>(
             sampled_return: batch.mean_return(),
             eval_return,
             error_mm: err,
-            max_abs_error_mm: err.iter().fold(0.0, |m, e| f64::max(m, e.abs())),
+            max_abs_error_mm: crate::plant::max_abs(&err),
             euclidean_error_mm: err.iter().map(|e| e * e).sum::<f64>().sqrt(),
             elapsed_s: start.elapsed().as_secs_f64(),
         };
-        on_update(&rec);
+        on_update(&rec, pol);
+        let verdict = adapter.evaluated(pol, rec.max_abs_error_mm);
         records.push(rec);
-        final_positions = positions;
-        if u == cfg.updates {
-            break;
+        positions_of.push(positions);
+        match verdict {
+            Verdict::Converged(why) => {
+                stopped = Some(why);
+                break;
+            }
+            _ if u == cfg.updates => break,
+            Verdict::Reverted => {}
+            Verdict::Continue => {
+                adapter.update(pol, &batch)?;
+            }
         }
-        adapter.update(pol, &batch)?;
     }
+    // The returned policy: the best evaluated with `keep_best`, else the last.
+    let returned = match adapter.finish(pol) {
+        Some(_) => records
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| r.max_abs_error_mm.is_finite())
+            .min_by(|a, b| a.1.max_abs_error_mm.total_cmp(&b.1.max_abs_error_mm))
+            .map(|(i, _)| i),
+        None => None,
+    }
+    .unwrap_or(records.len().saturating_sub(1));
     let last = records
-        .last()
+        .get(returned)
         .cloned()
         .ok_or_else(|| MamlError::Config("no records".into()))?;
     let returns: Vec<f64> = records.iter().map(|r| r.sampled_return).collect();
@@ -337,9 +525,11 @@ pub fn adapt<B: BatchDynamics, E: BatchDynamics, T: Float>(
         final_error_mm: last.error_mm,
         max_abs_error_mm: last.max_abs_error_mm,
         euclidean_error_mm: last.euclidean_error_mm,
+        returned,
+        stopped,
         wall_s: start.elapsed().as_secs_f64(),
         records,
-        final_positions,
+        final_positions: positions_of.swap_remove(returned),
     })
 }
 
@@ -436,5 +626,123 @@ mod tests {
         });
         assert!(off.iter().all(|&l| l != -3.0 && l.abs() < 0.1), "{off:?}");
         assert!(off.iter().any(|&l| l != 0.0), "{off:?}");
+    }
+
+    fn small_policy() -> GaussianMlp<f64> {
+        let arch = crate::Arch {
+            obs_dim: 6,
+            hidden: vec![8],
+            act_dim: 6,
+        };
+        GaussianMlp::<f64>::init(arch, 0.0, 1).unwrap()
+    }
+
+    #[test]
+    fn keep_best_returns_the_best_evaluated_policy() {
+        let cfg = AdaptConfig {
+            updates: 12,
+            trajectories: 4,
+            lr: 3e-2,
+            ..AdaptConfig::default()
+        };
+        for keep_best in [true, false] {
+            let mut pol = small_policy();
+            let (mut env, mut ev) = (small_env(4), small_env(1));
+            let cfg = AdaptConfig {
+                keep_best,
+                ..cfg.clone()
+            };
+            let s = adapt(&mut pol, &mut env, &mut ev, &cfg, |_| {}).unwrap();
+            assert_eq!(s.records.len(), 13);
+            let best = s
+                .records
+                .iter()
+                .map(|r| r.max_abs_error_mm)
+                .fold(f64::INFINITY, f64::min);
+            let last = s.records.last().unwrap().max_abs_error_mm;
+            // The returned policy, evaluated again exactly as the records were.
+            let (_, err, _) = evaluate(&pol, &mut ev, derive_seed(cfg.seed, &[u64::MAX])).unwrap();
+            let again = crate::plant::max_abs(&err);
+            if keep_best {
+                assert_eq!(again, best);
+                assert_eq!(s.max_abs_error_mm, best);
+                assert_eq!(s.records[s.returned].max_abs_error_mm, best);
+            } else {
+                // The setting is one where the last policy is not the best (else this test
+                // could not tell keep_best from its absence).
+                assert!(best < last, "best {best}, last {last}");
+                assert_eq!(again, last);
+                assert_eq!(s.returned, 12);
+            }
+        }
+    }
+
+    #[test]
+    fn patience_reverts_shrinks_and_stops() {
+        // A step far too large: the evaluations get worse, patience runs out, the policy
+        // reverts to the best and the step shrinks, until max_shrinks stops it.
+        let cfg = AdaptConfig {
+            updates: 200,
+            trajectories: 4,
+            lr: 5.0,
+            patience: 2,
+            shrink: 0.1,
+            max_shrinks: 2,
+            ..AdaptConfig::default()
+        };
+        let mut pol = small_policy();
+        let (mut env, mut ev) = (small_env(4), small_env(1));
+        let mut a = Adapter::new(&cfg, &mut pol.clone()).unwrap();
+        assert_eq!(a.step_scale(), 1.0);
+        let s = adapt(&mut pol, &mut env, &mut ev, &cfg, |_| {}).unwrap();
+        assert_eq!(
+            s.stopped,
+            Some(StopReason::NoImprovement),
+            "{} records",
+            s.records.len()
+        );
+        assert!(s.records.len() < 60, "{} records", s.records.len());
+        let best = s
+            .records
+            .iter()
+            .map(|r| r.max_abs_error_mm)
+            .fold(f64::INFINITY, f64::min);
+        assert_eq!(s.max_abs_error_mm, best);
+        // The Adapter on its own: two evaluations without a new best revert and shrink.
+        let mut p = small_policy();
+        let before = p.params().to_vec();
+        assert_eq!(a.evaluated(&mut p, 5.0), Verdict::Continue);
+        p.params_mut()[0] += 1.0;
+        assert_eq!(a.evaluated(&mut p, 6.0), Verdict::Continue);
+        assert_eq!(a.evaluated(&mut p, 7.0), Verdict::Reverted);
+        let o = p.log_std_offset();
+        assert_eq!(&p.params()[..o], &before[..o], "reverted to the best");
+        assert!((a.step_scale() - 0.1).abs() < 1e-15);
+        assert_eq!(a.best(), Some((0, 5.0)));
+        // A non-finite evaluation is never the best.
+        assert_eq!(a.evaluated(&mut p, f64::NAN), Verdict::Continue);
+        assert_eq!(a.best(), Some((0, 5.0)));
+    }
+
+    #[test]
+    fn stop_error_stops_at_the_first_evaluation_that_reaches_it() {
+        let cfg = AdaptConfig {
+            updates: 10,
+            trajectories: 4,
+            stop_error_mm: 1e6,
+            ..AdaptConfig::default()
+        };
+        let mut pol = small_policy();
+        let (mut env, mut ev) = (small_env(4), small_env(1));
+        let s = adapt(&mut pol, &mut env, &mut ev, &cfg, |_| {}).unwrap();
+        assert_eq!(s.records.len(), 1);
+        assert_eq!(s.stopped, Some(StopReason::ErrorReached));
+        let e = AdaptConfig {
+            shrink: 1.5,
+            ..AdaptConfig::default()
+        }
+        .validate()
+        .unwrap_err();
+        assert!(e.to_string().contains("shrink"), "{e}");
     }
 }

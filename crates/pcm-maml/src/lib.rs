@@ -25,12 +25,16 @@ pub mod cg;
 pub mod checkpoint;
 mod error;
 pub mod meta;
+pub mod plant;
 pub mod policy;
 pub mod returns;
 pub mod rollout;
 pub mod trainer;
 
-pub use adapt::{adapt, AdaptConfig, AdaptSummary, Adapter, Optimizer, UpdateRecord};
+pub use adapt::{
+    adapt, adapt_with, AdaptConfig, AdaptSummary, Adapter, Optimizer, StopReason, UpdateRecord,
+    Verdict,
+};
 pub use error::MamlError;
 pub use meta::{trpo_step, MetaProblem, Samples, StepReport, TrpoConfig};
 pub use policy::{mean_kl, Arch, Backward, Forward, GaussianMlp, RForward};
