@@ -30,7 +30,7 @@ use pcm_core::{Dynamics, Position};
 use pcm_env::{DynamicsSource, EnvConfig, Task, TaskDistribution, VecEnv};
 use pcm_maml::adapt::{adapt_with, AdaptConfig};
 use pcm_maml::plant::{self, max_abs, FinetuneConfig};
-use pcm_maml::rollout::{derive_seed, rollout, ActionMode};
+use pcm_maml::rollout::{rollout, ActionMode};
 use pcm_maml::{GaussianMlp, MamlConfig, Trainer};
 use pcm_surrogate as sur;
 use pcm_twin::babble::{babble, BabbleConfig};
@@ -46,6 +46,10 @@ const HELD_OUT_SEED: u64 = 0x1AB_0E1D;
 const TUNING_SEED: u64 = 0x7E57;
 /// Plant-episode budgets of the table.
 const BUDGETS: [usize; 6] = [0, 20, 50, 100, 200, 400];
+/// The last budget of the table.
+const LAST_BUDGET: usize = 400;
+/// How long W2's REINFORCE runs on, for its episodes to 3 mm.
+const W2_EPISODES: usize = 2100;
 /// Fresh plant episodes that judge a returned policy.
 const JUDGE_EPISODES: usize = 3;
 /// Plant time of one babbling sample (the paper's 10 Hz).
@@ -59,6 +63,10 @@ struct Args {
     reuse: bool,
     seed: u64,
     meta_iterations: usize,
+    /// Fine-tuning settings (TOML of `FinetuneConfig`), else its defaults.
+    finetune: Option<PathBuf>,
+    /// Only the methods whose names contain one of these.
+    only: Vec<String>,
 }
 
 fn parse_args() -> anyhow::Result<Args> {
@@ -70,6 +78,8 @@ fn parse_args() -> anyhow::Result<Args> {
         reuse: false,
         seed: 0,
         meta_iterations: 100,
+        finetune: None,
+        only: Vec::new(),
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -88,6 +98,8 @@ fn parse_args() -> anyhow::Result<Args> {
             "--reuse" => a.reuse = true,
             "--seed" => a.seed = v()?.parse()?,
             "--meta-iterations" => a.meta_iterations = v()?.parse()?,
+            "--finetune" => a.finetune = Some(v()?.into()),
+            "--only" => a.only = v()?.split(',').map(String::from).collect(),
             o => bail!("unknown argument {o:?}"),
         }
     }
@@ -294,11 +306,12 @@ fn reinforce(
     target: Position,
     cfg: &AdaptConfig,
     keep_best: bool,
+    episodes: usize,
 ) -> anyhow::Result<Curve> {
     let t0 = Instant::now();
     let per = cfg.trajectories + 1;
     let cfg = AdaptConfig {
-        updates: BUDGETS[BUDGETS.len() - 1] / per - 1,
+        updates: episodes / per - 1,
         keep_best,
         ..cfg.clone()
     };
@@ -368,19 +381,7 @@ fn target_shift(
         &mut env,
         &mut ev,
         &cfg,
-        |p, round| {
-            (0..k)
-                .map(|j| {
-                    let r = rollout(
-                        &mut plant_env,
-                        p,
-                        derive_seed(0x7A26, &[round as u64, j as u64]),
-                        ActionMode::Mean,
-                    )?;
-                    Ok(r.final_error(0))
-                })
-                .collect()
-        },
+        plant::episodes_on(&mut plant_env, k, 0x7A26),
         |state, _, best| {
             if let Some(rec) = state.history.last() {
                 snaps.seen(rec.episodes, rec.max_abs_error_mm, best);
@@ -612,7 +613,14 @@ fn main() -> anyhow::Result<()> {
         &args.out.join("pipeline-default"),
         &args,
     )?;
-    let ft = FinetuneConfig::default();
+    let ft: FinetuneConfig = match &args.finetune {
+        Some(p) => toml::from_str(&std::fs::read_to_string(p)?)
+            .with_context(|| format!("--finetune {}", p.display()))?,
+        None => FinetuneConfig::default(),
+    };
+    ft.validate()?;
+    let wanted =
+        |name: &str| args.only.is_empty() || args.only.iter().any(|o| name.contains(o.as_str()));
     let today = AdaptConfig::default();
     let mut all_rows = Vec::new();
     let mut pipes = vec![default_pipe.report.clone()];
@@ -664,50 +672,45 @@ fn main() -> anyhow::Result<()> {
                 ..today.clone()
             };
             let mut curves = Vec::new();
-            curves.push((
-                "W1 reinforce-today".to_string(),
-                reinforce(&w1, &plant, env_cfg, target, &today_cfg, false)?,
-            ));
-            curves.push((
-                "W1 reinforce (converge and stay)".to_string(),
-                reinforce(&w1, &plant, env_cfg, target, &rcfg, true)?,
-            ));
-            let (c, rounds) = target_shift(&w1, &pipe.surrogate, &plant, env_cfg, target, &ft)?;
-            curves.push(("W1 target-shift".to_string(), c));
+            let mut rounds = Vec::new();
+            let name = "W1 reinforce-today";
+            if wanted(name) {
+                let c = reinforce(&w1, &plant, env_cfg, target, &today_cfg, false, LAST_BUDGET)?;
+                curves.push((name.to_string(), c));
+            }
+            let name = "W1 reinforce (converge and stay)";
+            if wanted(name) {
+                let c = reinforce(&w1, &plant, env_cfg, target, &rcfg, true, LAST_BUDGET)?;
+                curves.push((name.to_string(), c));
+            }
+            let name = "W1 target-shift";
+            if wanted(name) {
+                let (c, r) = target_shift(&w1, &pipe.surrogate, &plant, env_cfg, target, &ft)?;
+                curves.push((name.to_string(), c));
+                rounds = r;
+            }
+            // W2 by REINFORCE on the plant from an initialisation alone: the adaptation of
+            // `pcm adapt` (20 trajectories per update), run on to W2_EPISODES for the
+            // episodes it takes to reach 3 mm.
             let w2cfg = AdaptConfig {
                 seed: i as u64,
                 ..AdaptConfig::default()
             };
-            curves.push((
-                "W2 reinforce from meta-init".to_string(),
-                reinforce(
-                    &default_pipe.meta,
-                    &plant,
-                    env_cfg,
-                    target,
-                    &AdaptConfig {
-                        trajectories: 10,
-                        ..w2cfg.clone()
-                    },
-                    true,
-                )?,
-            ));
-            curves.push((
-                "W2 reinforce from random init".to_string(),
-                reinforce(
-                    &default_pipe.random,
-                    &plant,
-                    env_cfg,
-                    target,
-                    &AdaptConfig {
-                        trajectories: 10,
-                        ..w2cfg
-                    },
-                    true,
-                )?,
-            ));
-            let (c, _) = target_shift(&w2, &default_pipe.surrogate, &plant, env_cfg, target, &ft)?;
-            curves.push(("W2 target-shift (default surrogate)".to_string(), c));
+            for (name, init) in [
+                ("W2 reinforce from meta-init", &default_pipe.meta),
+                ("W2 reinforce from random init", &default_pipe.random),
+            ] {
+                if wanted(name) {
+                    let c = reinforce(init, &plant, env_cfg, target, &w2cfg, true, W2_EPISODES)?;
+                    curves.push((name.to_string(), c));
+                }
+            }
+            let name = "W2 target-shift (default surrogate)";
+            if wanted(name) {
+                let (c, _) =
+                    target_shift(&w2, &default_pipe.surrogate, &plant, env_cfg, target, &ft)?;
+                curves.push((name.to_string(), c));
+            }
             eprintln!(
                 "[{arm}] target {}/{} ({:.1}, {:.1}, {:.1}): floor {floor_mm:.2} mm; {} ({:.1} s)",
                 i + 1,

@@ -27,6 +27,7 @@ use anyhow::Context;
 use pcm_core::{Position, Pressures};
 use pcm_env::DynamicsSource;
 use pcm_env::{EnvConfig, Task, TaskDistribution, VecEnv, PAPER_TASK_1, PAPER_TASK_2};
+use pcm_maml::plant::FinetuneConfig;
 use pcm_maml::rollout::derive_seed;
 use pcm_maml::{ActionMode, AdaptConfig, AdaptSummary, GaussianMlp, MamlConfig, Trainer};
 use pcm_surrogate::{self as sur, TrainConfig};
@@ -125,6 +126,10 @@ struct Row {
     euclidean_error_mm: f64,
     twin_final_error_mm: [f64; 3],
     twin_max_abs_error_mm: f64,
+    /// On the twin after fine-tuning on it by target shift (surrogate runs only), mm.
+    twin_finetuned_max_abs_error_mm: Option<f64>,
+    /// Twin episodes that fine-tuning spent.
+    finetune_episodes: Option<usize>,
     wall_s: f64,
 }
 
@@ -139,6 +144,10 @@ struct HeldOutInit {
     updates_to_3mm_median: Option<f64>,
     final_max_abs_error_mm_median: f64,
     final_max_abs_error_mm_p90: f64,
+    /// On the twin after fine-tuning on it (target shift, surrogate runs only): median and
+    /// p90 over the targets, mm.
+    twin_finetuned_max_abs_error_mm_median: Option<f64>,
+    twin_finetuned_max_abs_error_mm_p90: Option<f64>,
     /// Per target, in the order of `targets_mm`.
     updates_to_3mm: Vec<Option<usize>>,
     final_max_abs_error_mm: Vec<f64>,
@@ -167,8 +176,8 @@ fn markdown(s: &Summary) -> String {
     let mut t = format!(
         "# pcm demo ({} preset, seed {})\n\nDynamics for meta-training and adaptation: {}.{}\n\
          Meta-training: {} iterations in {:.1} s.\n\n\
-         | task | init | updates to 3 mm | updates to plateau | final error (mm) | max abs (mm) | Euclidean (mm) | on the twin: max abs (mm) | wall (s) |\n\
-         |---|---|---|---|---|---|---|---|---|\n",
+         | task | init | updates to 3 mm | updates to plateau | final error (mm) | max abs (mm) | Euclidean (mm) | on the twin: max abs (mm) | on the twin after fine-tuning (episodes) | wall (s) |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
         s.preset,
         s.seed,
         s.dynamics,
@@ -180,7 +189,7 @@ fn markdown(s: &Summary) -> String {
     for r in &s.rows {
         let e = r.final_error_mm;
         t.push_str(&format!(
-            "| {} ({}, {}, {}) | {} | {} | {} | ({:.2}, {:.2}, {:.2}) | {:.2} | {:.2} | {:.2} | {:.2} |\n",
+            "| {} ({}, {}, {}) | {} | {} | {} | ({:.2}, {:.2}, {:.2}) | {:.2} | {:.2} | {:.2} | {} | {:.2} |\n",
             r.task,
             r.target_mm[0],
             r.target_mm[1],
@@ -195,6 +204,10 @@ fn markdown(s: &Summary) -> String {
             r.max_abs_error_mm,
             r.euclidean_error_mm,
             r.twin_max_abs_error_mm,
+            match (r.twin_finetuned_max_abs_error_mm, r.finetune_episodes) {
+                (Some(e), Some(n)) => format!("{e:.2} ({n})"),
+                _ => "–".into(),
+            },
             r.wall_s
         ));
     }
@@ -202,27 +215,34 @@ fn markdown(s: &Summary) -> String {
     if !h.targets_mm.is_empty() {
         t.push_str(&format!(
             "\n## Held-out targets\n\n{} targets drawn from p(T) with seed {} (used nowhere for tuning).\n\n\
-             | init | reached 3 mm | updates to 3 mm, median | final max abs (mm), median | p90 |\n\
-             |---|---|---|---|---|\n",
+             | init | reached 3 mm | updates to 3 mm, median | final max abs (mm), median | p90 | on the twin after fine-tuning ({FINETUNE_EPISODES} episodes at most): median | p90 |\n\
+             |---|---|---|---|---|---|---|\n",
             h.targets_mm.len(),
             h.seed
         ));
         for i in &h.inits {
             t.push_str(&format!(
-                "| {} | {}/{} | {} | {:.2} | {:.2} |\n",
+                "| {} | {}/{} | {} | {:.2} | {:.2} | {} | {} |\n",
                 i.init,
                 i.reached_3mm,
                 h.targets_mm.len(),
                 i.updates_to_3mm_median
                     .map_or("not reached".to_string(), |m| format!("{m}")),
                 i.final_max_abs_error_mm_median,
-                i.final_max_abs_error_mm_p90
+                i.final_max_abs_error_mm_p90,
+                i.twin_finetuned_max_abs_error_mm_median
+                    .map_or("–".into(), |e| format!("{e:.2}")),
+                i.twin_finetuned_max_abs_error_mm_p90
+                    .map_or("–".into(), |e| format!("{e:.2}")),
             ));
         }
     }
     t.push_str(
-        "\nFinal error: x_H − x* of the mean-action policy after the last update (SPEC §8). \
-         \"On the twin\": the same adapted policy run on the physics twin (the transfer gap).\n",
+        "\nFinal error: x_H − x* of the mean-action policy the adaptation returns, the best it \
+         evaluated (SPEC §8). \"On the twin\": the same adapted policy run on the physics twin \
+         (the transfer gap). \"After fine-tuning\": the twin as the plant, target shift against \
+         the surrogate (`pcm run-hw finetune`'s default), the best its twin evaluations saw, and \
+         the twin episodes it spent.\n",
     );
     t
 }
@@ -264,7 +284,13 @@ struct Run {
     tip_after: Position,
     /// The adapted policy's final error on the twin.
     twin_error_mm: [f64; 3],
+    /// After fine-tuning on the twin by target shift (adapted on a surrogate only): the best
+    /// max-abs error its twin evaluations saw (mm) and the twin episodes it spent.
+    finetuned: Option<(f64, usize)>,
 }
+
+/// Twin episodes the demo's fine-tuning may spend per target.
+const FINETUNE_EPISODES: usize = 20;
 
 /// The mean-action episode of `pol` on `backend` (seed as in the adaptation's evaluations):
 /// its commands and its final tip.
@@ -298,6 +324,32 @@ fn adapt_one(
     let summary = super::adapt::adapt_on(c.backend, &mut pol, c.env_cfg, target, c.acfg, |_| {})?;
     let mut twin_env = VecEnv::new(c.twin.batch(1)?, c.env_cfg, &[Task::new(target)])?;
     let (_, twin_error_mm, _) = pcm_maml::adapt::evaluate(&pol, &mut twin_env, c.acfg.seed)?;
+    // The sim-to-real step on the twin as the plant: target shift against the surrogate.
+    let finetuned = match c.backend.surrogate_dir() {
+        Some(_) => {
+            let cfg = FinetuneConfig {
+                episodes: FINETUNE_EPISODES,
+                ..FinetuneConfig::default()
+            };
+            let n = cfg.surrogate.trajectories;
+            let task = Task::new(target);
+            let mut env = VecEnv::new(c.backend.batch(n)?, c.env_cfg, &vec![task; n])?;
+            let mut ev = VecEnv::new(c.backend.batch(1)?, c.env_cfg, &[task])?;
+            let mut tuned = pol.clone();
+            let state = pcm_maml::plant::target_shift(
+                &mut tuned,
+                None,
+                target,
+                &mut env,
+                &mut ev,
+                &cfg,
+                pcm_maml::plant::episodes_on(&mut twin_env, cfg.eval_episodes, c.acfg.seed),
+                |_, _, _| Ok(true),
+            )?;
+            state.best.map(|(_, e)| (e, state.episodes))
+        }
+        None => None,
+    };
     let seed = derive_seed(c.acfg.seed, &[u64::MAX]);
     let ((commands_before, tip_before), (commands_after, tip_after)) = if with_episodes {
         (
@@ -315,6 +367,7 @@ fn adapt_one(
             tip_before,
             tip_after,
             twin_error_mm,
+            finetuned,
         },
         pol,
     ))
@@ -854,6 +907,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 euclidean_error_mm: s.euclidean_error_mm,
                 twin_final_error_mm: run.twin_error_mm,
                 twin_max_abs_error_mm: max_abs(&run.twin_error_mm),
+                twin_finetuned_max_abs_error_mm: run.finetuned.map(|f| f.0),
+                finetune_episodes: run.finetuned.map(|f| f.1),
                 wall_s: s.wall_s,
             });
             results.push(run);
@@ -875,7 +930,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .map(|((name, _), runs)| {
                 let u: Vec<Option<usize>> = runs.iter().map(|r| r.summary.updates_to_3mm).collect();
                 let e: Vec<f64> = runs.iter().map(|r| r.summary.max_abs_error_mm).collect();
+                let ft: Vec<f64> = runs
+                    .iter()
+                    .filter_map(|r| r.finetuned.map(|f| f.0))
+                    .collect();
+                let q = |p: f64| (!ft.is_empty()).then(|| quantile(&ft, p));
                 HeldOutInit {
+                    twin_finetuned_max_abs_error_mm_median: q(0.5),
+                    twin_finetuned_max_abs_error_mm_p90: q(0.9),
                     init: name.to_string(),
                     reached_3mm: u.iter().flatten().count(),
                     updates_to_3mm_median: median_updates(&u),

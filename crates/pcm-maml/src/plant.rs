@@ -27,7 +27,7 @@
 
 use crate::adapt::{adapt, AdaptConfig, AdaptSummary};
 use crate::policy::GaussianMlp;
-use crate::rollout::derive_seed;
+use crate::rollout::{derive_seed, rollout, ActionMode};
 use crate::MamlError;
 use pcm_core::{BatchDynamics, Position};
 use pcm_env::{Task, VecEnv};
@@ -45,7 +45,10 @@ pub enum Method {
 }
 
 /// Settings of fine-tuning on the plant (TOML/JSON; unknown fields rejected, missing ones
-/// defaulted).
+/// defaulted). The defaults were chosen on the tuning targets of `examples/lab_workflow.rs`
+/// (`--set tuning`), never on its held-out ones. A `[reinforce]` or `[surrogate]` table in a
+/// file is a whole `AdaptConfig`: the fields it omits take `AdaptConfig`'s defaults, not the
+/// ones below.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FinetuneConfig {
@@ -86,12 +89,12 @@ impl Default for FinetuneConfig {
             },
             gain: 1.0,
             eval_episodes: 1,
-            patience: 6,
+            patience: 15,
             surrogate: AdaptConfig {
-                updates: 30,
-                log_std_start: -2.5,
+                updates: 40,
+                log_std_start: -2.0,
                 log_std_final: -3.5,
-                log_std_anneal_updates: 10,
+                log_std_anneal_updates: 15,
                 ..AdaptConfig::default()
             },
         }
@@ -323,6 +326,24 @@ pub fn target_shift<B: BatchDynamics, E: BatchDynamics, T: Float>(
     }
     pol.params_mut().copy_from_slice(best.params());
     Ok(state)
+}
+
+/// The plant evaluation of [`target_shift`] on a simulated plant (arm 0 of `plant`): `n`
+/// mean-action episodes per round, their noise seeds derived from `seed`, the round and the
+/// episode; their final errors x_H − x*.
+pub fn episodes_on<P: BatchDynamics, T: Float>(
+    plant: &mut VecEnv<P>,
+    n: usize,
+    seed: u64,
+) -> impl FnMut(&GaussianMlp<T>, usize) -> Result<Vec<[f64; 3]>, MamlError> + '_ {
+    move |pol, round| {
+        (0..n)
+            .map(|j| {
+                let s = derive_seed(seed, &[round as u64, j as u64]);
+                Ok(rollout(plant, pol, s, ActionMode::Mean)?.final_error(0))
+            })
+            .collect()
+    }
 }
 
 /// Adapt `pol` on `env`/`eval_env` to `target` (sets their tasks), with `cfg` and a seed of
