@@ -54,3 +54,51 @@ pub fn source(
     py.detach(|| DynamicsSource::open(dynamics, cfg))
         .map_err(env_err)
 }
+
+/// Resolve a `dynamics` argument of the pipeline functions: a name or path as [`source`]
+/// takes it (`str` or `os.PathLike`), a `pcm.Twin` (its configuration; `twin_config` must then
+/// be left out) or a `pcm.Surrogate` (the model itself, with `twin_config` or the default twin as
+/// its workspace). Anything else is a `TypeError`.
+pub fn resolve(
+    py: Python<'_>,
+    dynamics: &Bound<'_, PyAny>,
+    twin_config_json: Option<&str>,
+) -> PyResult<DynamicsSource> {
+    if let Ok(t) = dynamics.cast::<crate::twin::PyTwin>() {
+        if twin_config_json.is_some() {
+            return Err(PyValueError::new_err(
+                "dynamics is a pcm.Twin: it carries its own configuration; leave twin_config out",
+            ));
+        }
+        return Ok(DynamicsSource::Twin(t.borrow().twin.config().clone()));
+    }
+    if let Ok(s) = dynamics.cast::<crate::surrogate::PySurrogate>() {
+        let workspace = twin_config(twin_config_json)?;
+        let mut model = s.borrow().arm.clone();
+        pcm_core::Dynamics::reset(&mut model, &[0.0; 6], 0).map_err(crate::convert::dyn_err)?;
+        return Ok(DynamicsSource::Surrogate {
+            model: Box::new(model),
+            dir: "<pcm.Surrogate object>".into(),
+            workspace,
+        });
+    }
+    let name: Option<String> = if let Ok(s) = dynamics.extract::<String>() {
+        Some(s)
+    } else {
+        dynamics
+            .extract::<std::path::PathBuf>()
+            .ok()
+            .map(|p| p.display().to_string())
+    };
+    match name {
+        Some(n) => source(py, &n, twin_config_json),
+        None => Err(pyo3::exceptions::PyTypeError::new_err(format!(
+            "dynamics must be \"twin\", \"twin:PLANT.toml\", a surrogate directory, a pcm.Twin or a \
+             pcm.Surrogate, got {}",
+            dynamics
+                .get_type()
+                .name()
+                .map_or_else(|_| "an unknown type".to_string(), |n| n.to_string())
+        ))),
+    }
+}

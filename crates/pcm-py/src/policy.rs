@@ -31,14 +31,15 @@ fn meta_json(meta: &PolicyMeta) -> PyResult<String> {
 /// state-independent log-std. Observations and actions are float32.
 #[pyclass(module = "pcm._pcm", name = "Policy")]
 pub struct PyPolicy {
-    pol: GaussianMlp<f32>,
-    meta: PolicyMeta,
+    pub(crate) pol: GaussianMlp<f32>,
+    pub(crate) meta: PolicyMeta,
     /// The stream of `act` calls without a seed.
     rng: ChaCha8Rng,
 }
 
 impl PyPolicy {
-    fn from_parts(pol: GaussianMlp<f32>, meta: PolicyMeta) -> Self {
+    /// A policy object of a policy and its metadata record.
+    pub(crate) fn from_parts(pol: GaussianMlp<f32>, meta: PolicyMeta) -> Self {
         Self {
             pol,
             meta,

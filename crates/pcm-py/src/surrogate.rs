@@ -63,6 +63,29 @@ impl PySurrogate {
         })
     }
 
+    /// Train a surrogate on `dataset` (a `pcm.Dataset`, or the path of a CSV or MCAP babbling
+    /// dataset) as `pcm train-dynamics` does; see `pcm.pipeline.train_surrogate` (this forwards
+    /// to it) for `config`, `progress` and the fields.
+    #[staticmethod]
+    #[pyo3(signature = (dataset, *, config = None, progress = None, **fields))]
+    fn train<'py>(
+        py: Python<'py>,
+        dataset: &Bound<'py, PyAny>,
+        config: Option<&Bound<'py, PyAny>>,
+        progress: Option<&Bound<'py, PyAny>>,
+        fields: Option<&Bound<'py, pyo3::types::PyDict>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let kwargs = pyo3::types::PyDict::new(py);
+        kwargs.set_item("config", config)?;
+        kwargs.set_item("progress", progress)?;
+        if let Some(f) = fields {
+            kwargs.update(f.as_mapping())?;
+        }
+        py.import("pcm.pipeline")?
+            .getattr("train_surrogate")?
+            .call((dataset,), Some(&kwargs))
+    }
+
     /// Save the model to `dir` (created if needed; files written atomically).
     fn save(&self, py: Python<'_>, dir: PathBuf) -> PyResult<()> {
         std::fs::create_dir_all(&dir)

@@ -16,7 +16,7 @@ use crate::convert::{array, config_json, env_err, read3, read6, reset_arm, step_
 /// The physics twin of the two-section arm (SPEC §3). Positions in mm, pressures in kPa.
 #[pyclass(module = "pcm._pcm", name = "Twin")]
 pub struct PyTwin {
-    twin: Twin,
+    pub(crate) twin: Twin,
 }
 
 #[pymethods]

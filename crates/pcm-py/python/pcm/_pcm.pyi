@@ -1,5 +1,6 @@
 """Type stubs of the native module `pcm._pcm` (Rust, pyo3)."""
 
+from collections.abc import Callable
 from typing import Any
 
 import os
@@ -162,6 +163,17 @@ class Surrogate:
     def load(dir: str | os.PathLike[str]) -> Surrogate: ...
     @staticmethod
     def untrained(hidden: int = 200, variant: str = "pressures", seed: int = 0) -> Surrogate: ...
+    @staticmethod
+    def train(
+        dataset: Any,
+        *,
+        config: dict[str, Any] | Any | None = None,
+        progress: Callable[[dict[str, Any]], Any] | None = None,
+        **fields: Any,
+    ) -> Surrogate:
+        """Train on a `pcm.Dataset` (or a CSV/MCAP path) as `pcm train-dynamics` does; see
+        `pcm.pipeline.train_surrogate`."""
+        ...
     def save(self, dir: str | os.PathLike[str]) -> None: ...
     @property
     def metadata(self) -> dict[str, Any]: ...
@@ -207,3 +219,52 @@ def _policy_from_state(params: bytes, metadata: str) -> Policy: ...
 def read_log(
     path: str | os.PathLike[str],
 ) -> tuple[dict[str, dict[str, npt.NDArray[Any]]], dict[str, Any] | None]: ...
+
+# ---- the pipeline's native halves (wrapped by pcm.pipeline and pcm.config) ----------------------
+
+_F64 = npt.NDArray[np.float64]
+
+def _babble(
+    dynamics: Any | None,
+    config_json: str | None,
+    progress: Callable[[int, int], Any] | None = None,
+) -> tuple[_F64, _F64, _F64, str]: ...
+def _read_dataset(path: str | os.PathLike[str]) -> tuple[_F64, _F64, _F64, str]: ...
+def _write_csv(t: _F64, u: _F64, x: _F64, path: str | os.PathLike[str]) -> None: ...
+def _train_surrogate(
+    t: _F64,
+    u: _F64,
+    x: _F64,
+    config_json: str | None,
+    progress: Callable[[dict[str, Any]], Any] | None = None,
+) -> Surrogate: ...
+def _meta_train(
+    dynamics: Any,
+    twin_config_json: str | None,
+    out: str | os.PathLike[str],
+    config_json: str | None,
+    resume: bool,
+    iterations: int | None,
+    progress: Callable[[dict[str, Any]], Any] | None = None,
+) -> tuple[Policy, str, str]: ...
+def _adapt(
+    policy: Policy | str,
+    dynamics: Any,
+    twin_config_json: str | None,
+    target: _Floats,
+    config_json: str | None,
+    alpha_from_policy: bool,
+    allow_unreachable: bool,
+    progress: Callable[[dict[str, Any]], Any] | None = None,
+) -> tuple[Policy, str, str]: ...
+def _evaluate(
+    policy: Policy,
+    dynamics: Any,
+    twin_config_json: str | None,
+    target: _Floats,
+    seed: int,
+    allow_unreachable: bool,
+) -> str: ...
+def _config_check(kind: str, json: str | None = None) -> str: ...
+def _config_from_toml(kind: str, text: str) -> str: ...
+def _config_to_toml(kind: str, json: str) -> str: ...
