@@ -81,12 +81,20 @@ def test_whole_pipeline_in_one_process(tmp_path: Path) -> None:
 
 def test_evaluate_matches_adapt_records() -> None:
     pol = pcm.adapt("random", "twin", pcm.PAPER_TASK_1, updates=1, trajectories=4, seed=4).policy
-    res = pcm.adapt(pol, "twin", pcm.PAPER_TASK_1, updates=0, trajectories=4, seed=9)
-    # adapt evaluates with its own derived seed; evaluate with seed=0 differs only by noise
-    ev = pcm.evaluate(pol, "twin", pcm.PAPER_TASK_1, seed=0)
-    assert abs(ev.max_abs_error_mm - res.records[0]["max_abs_error_mm"]) < 5.0
-    ev2 = pcm.evaluate(pol, "twin", pcm.PAPER_TASK_1, seed=0)
-    np.testing.assert_array_equal(ev.error_mm, ev2.error_mm)  # seeded
+    # On a noise-free twin the episode does not depend on the seed: evaluate measures exactly
+    # what adapt records for the policy it starts from (update 0).
+    quiet = {"noise_mm": 0.0}
+    res = pcm.adapt(pol, "twin", pcm.PAPER_TASK_1, updates=0, trajectories=4, seed=9, twin_config=quiet)
+    ev = pcm.evaluate(pol, "twin", pcm.PAPER_TASK_1, seed=0, twin_config=quiet)
+    assert ev.error_mm.tolist() == res.records[0]["error_mm"]
+    assert ev.ret == res.records[0]["eval_return"]
+    np.testing.assert_array_equal(ev.positions[-1] - np.asarray(pcm.PAPER_TASK_1), ev.error_mm)
+    # with camera noise the seed matters, and the same seed gives the same episode
+    a = pcm.evaluate(pol, "twin", pcm.PAPER_TASK_1, seed=1)
+    b = pcm.evaluate(pol, "twin", pcm.PAPER_TASK_1, seed=1)
+    c = pcm.evaluate(pol, "twin", pcm.PAPER_TASK_1, seed=2)
+    np.testing.assert_array_equal(a.error_mm, b.error_mm)
+    assert a.error_mm.tolist() != c.error_mm.tolist()
 
 
 def test_dataset_csv_roundtrip_and_checks(tmp_path: Path) -> None:
