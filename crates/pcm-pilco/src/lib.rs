@@ -39,6 +39,8 @@
 //! rest on the arm (max abs over axes, and Euclidean).
 
 #![forbid(unsafe_code)]
+// Index loops over several arrays at once read like the formulas they implement.
+#![allow(clippy::needless_range_loop)]
 
 pub mod error;
 pub mod gp;

@@ -9,7 +9,7 @@
 //! - input–output covariance: Cov[x̃, f_a] = Σ (Σ + Λ_a)⁻¹ Σ_i β_ai q_ai ν_i;
 //! - covariance: S_ab = β_aᵀ Q β_b − M_a M_b + δ_ab (σ_f,a² − tr(K_a⁻¹ Q)), with R = Σ(Λ_a⁻¹ + Λ_b⁻¹)
 //!   + I, z_ij = Λ_a⁻¹ ν_i + Λ_b⁻¹ ν_j and
-//!   Q_ij = σ_f,a² σ_f,b² |R|^(−½) exp(−½ ν_iᵀ Λ_a⁻¹ ν_i − ½ ν_jᵀ Λ_b⁻¹ ν_j + ½ z_ijᵀ R⁻¹ Σ z_ij).
+//!     Q_ij = σ_f,a² σ_f,b² |R|^(−½) exp(−½ ν_iᵀ Λ_a⁻¹ ν_i − ½ ν_jᵀ Λ_b⁻¹ ν_j + ½ z_ijᵀ R⁻¹ Σ z_ij).
 //!
 //! Computed stably without inverting Σ (which is singular when a control is a deterministic
 //! function of the state): |Σ Λ⁻¹ + I| = |Σ + Λ| / |Λ|, and with L = Λ_a⁻¹ + Λ_b⁻¹ (diagonal),

@@ -10,11 +10,14 @@ use argmin::solver::quasinewton::LBFGS;
 
 use crate::error::PilcoError;
 
+/// A point with its value and gradient.
+type Cached = Option<(Vec<f64>, f64, Vec<f64>)>;
+
 type ValGrad<'a> = dyn Fn(&[f64]) -> Result<(f64, Vec<f64>), PilcoError> + Sync + 'a;
 
 struct Problem<'a> {
     f: &'a ValGrad<'a>,
-    cache: Mutex<Option<(Vec<f64>, f64, Vec<f64>)>>,
+    cache: Mutex<Cached>,
     best: &'a Mutex<Option<(Vec<f64>, f64)>>,
     evals: &'a Mutex<usize>,
 }

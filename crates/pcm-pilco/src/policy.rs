@@ -137,7 +137,7 @@ pub fn step_moments<T: Scalar>(
     // ũ = W z + b: mean, covariance W S_zz Wᵀ, Cov[s, ũ] = S_{s,z} Wᵀ.
     let wm = &theta[..CD * SD];
     let mut mu = vec![T::cst(0.0); CD];
-    let mut swt = vec![T::cst(0.0); AD * CD]; // S_{s,z} Wᵀ, AD × CD
+    let mut swt = [T::cst(0.0); AD * CD]; // S_{s,z} Wᵀ, AD × CD
     for i in 0..CD {
         let mut u = theta[CD * SD + i];
         for k in 0..SD {
@@ -164,7 +164,7 @@ pub fn step_moments<T: Scalar>(
     }
     let (vm, vc, fac) = squash_moments(&mu, &su);
     // Cov[s, v] = Cov[s, ũ] ∘ factor.
-    let mut csv = vec![T::cst(0.0); AD * CD];
+    let mut csv = [T::cst(0.0); AD * CD];
     for r in 0..AD {
         for i in 0..CD {
             csv[r * CD + i] = swt[r * CD + i] * fac[i];

@@ -234,7 +234,7 @@ impl<const N: usize> Scalar for Dual<N> {
     }
     /// Value as for `f64`; tangent dS = Σ_i r_i dka_i + Σ_j c_j dkb_j + Σ_j H_j·dg_j
     /// + Σ_i H'_i·da_i with e_ij = w_ij exp(E_ij), r_i = Σ_j e_ij, c_j = Σ_i e_ij,
-    /// H_j = Σ_i e_ij a_i, H'_i = Σ_j e_ij g_j: O(n² d) work in f64, O(n d N) in tangents.
+    ///   H_j = Σ_i e_ij a_i, H'_i = Σ_j e_ij g_j: O(n² d) work in f64, O(n d N) in tangents.
     fn pair_exp_sum(ka: &[Self], kb: &[Self], a: &[Self], g: &[Self], w: &[f64], d: usize) -> Self {
         let n = ka.len();
         let av: Vec<f64> = a.iter().map(|x| x.v).collect();
