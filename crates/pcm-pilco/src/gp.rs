@@ -2,7 +2,7 @@
 //! hyperparameters by maximising the marginal likelihood (Rasmussen & Williams 2006, ch. 2, 5).
 //!
 //! Kernel: k(x, x') = σ_f² exp(−½ (x − x')ᵀ Λ⁻¹ (x − x')), Λ = diag(ℓ_1², …, ℓ_D²); noise σ_n².
-//! With K = [k(x_i, x_j)] + σ_n² I, β = K⁻¹ y, the posterior at x* has mean k*ᵀ β and variance
+//! With K = \[k(x_i, x_j)\] + σ_n² I, β = K⁻¹ y, the posterior at x* has mean k*ᵀ β and variance
 //! σ_f² − k*ᵀ K⁻¹ k* (latent function, without the noise).
 //!
 //! Hyperparameters θ = (log ℓ_1..log ℓ_D, log σ_f, log σ_n) minimise the negative log marginal

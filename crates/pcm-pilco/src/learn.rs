@@ -19,7 +19,7 @@ use crate::policy::{self, LinearPolicy, AUG_DIM, CONTROL_DIM, INPUT_DIM, N_PARAM
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PilcoConfig {
-    /// Episodes with random set-points (uniform in [0, p_max], a new one each step) before the
+    /// Episodes with random set-points (uniform in \[0, p_max\], a new one each step) before the
     /// first model is fitted.
     pub random_episodes: usize,
     /// Learned episodes: fit, optimise, run (each one is an evaluation of the current policy).

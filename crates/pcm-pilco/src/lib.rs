@@ -15,7 +15,7 @@
 //!
 //! State: the measured tip position relative to the target, z = (x − x*)/s (3 values, s = 100 mm),
 //! so the saturating cost is centred at 0. Control: the six set-point pressures as
-//! v = u/p_max = (1 + sin ũ)/2 ∈ [0, 1]⁶, policy ũ = W z + b (24 parameters) — absolute pressures,
+//! v = u/p_max = (1 + sin ũ)/2 ∈ \[0, 1\]⁶, policy ũ = W z + b (24 parameters) — absolute pressures,
 //! because the static map from pressures to tip decides where the arm settles: with v held, x
 //! converges (pressure lags of 0.1–0.2 s against a 0.1 s step) to the static tip of u, so the bias
 //! b alone can reach any reachable target and the gain W corrects from the measured position.
@@ -31,7 +31,7 @@
 //!
 //! The arm is driven through [`pcm_env::ReachEnv`] with its default settings, so PILCO meets the
 //! same plant as the other rows of Table 2: horizon H = 10, set-points changed by at most
-//! Δu_max = 100 kPa per step (the action is (p_max v − u)/Δu_max clipped to [−1, 1]). The rate
+//! Δu_max = 100 kPa per step (the action is (p_max v − u)/Δu_max clipped to \[−1, 1\]). The rate
 //! limit and the pneumatic lags are state the model does not see (the pressures); the GP absorbs
 //! them as a function of (z, v) along the trajectories the policy produces.
 //!

@@ -6,7 +6,7 @@
 //! For output a with Λ_a = diag(ℓ_a²), β_a = K_a⁻¹ y_a and ν_i = x_i − μ:
 //!
 //! - mean: M_a = β_aᵀ q_a, q_ai = σ_f,a² |Σ Λ_a⁻¹ + I|^(−½) exp(−½ ν_iᵀ (Σ + Λ_a)⁻¹ ν_i);
-//! - input–output covariance: Cov[x̃, f_a] = Σ (Σ + Λ_a)⁻¹ Σ_i β_ai q_ai ν_i;
+//! - input–output covariance: Cov\[x̃, f_a\] = Σ (Σ + Λ_a)⁻¹ Σ_i β_ai q_ai ν_i;
 //! - covariance: S_ab = β_aᵀ Q β_b − M_a M_b + δ_ab (σ_f,a² − tr(K_a⁻¹ Q)), with R = Σ(Λ_a⁻¹ + Λ_b⁻¹)
 //!   + I, z_ij = Λ_a⁻¹ ν_i + Λ_b⁻¹ ν_j and
 //!     Q_ij = σ_f,a² σ_f,b² |R|^(−½) exp(−½ ν_iᵀ Λ_a⁻¹ ν_i − ½ ν_jᵀ Λ_b⁻¹ ν_j + ½ z_ijᵀ R⁻¹ Σ z_ij).
@@ -23,11 +23,11 @@ use crate::scalar::Scalar;
 /// The moments of the GP prediction under a Gaussian input.
 #[derive(Debug, Clone)]
 pub struct Prediction<T> {
-    /// E[f], length E.
+    /// E\[f\], length E.
     pub mean: Vec<T>,
-    /// Cov[f], E × E row-major.
+    /// Cov\[f\], E × E row-major.
     pub cov: Vec<T>,
-    /// Cov[x̃, f], D × E row-major.
+    /// Cov\[x̃, f\], D × E row-major.
     pub io_cov: Vec<T>,
 }
 

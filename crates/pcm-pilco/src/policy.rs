@@ -2,20 +2,20 @@
 //! multi-step rollout J(θ) with its exact gradient.
 //!
 //! State z = (x − x*) / s (tip position relative to the target, scaled by s =
-//! `state_scale_mm`), control v = u / p_max ∈ [0, 1]⁶ (the set-point pressures); the propagated
+//! `state_scale_mm`), control v = u / p_max ∈ \[0, 1\]⁶ (the set-point pressures); the propagated
 //! state is s = (z, v_prev), the position and the previous control, and the GP maps
 //! (z, v_prev, v) to Δz:
 //!
 //! - policy: ũ = W z + b (W: 6 × 3, b: 6), v = (1 + sin ũ) / 2;
-//! - squashing moments for ũ ~ N(μ, Σ): E[sin ũ_i] = e^(−Σ_ii/2) sin μ_i,
-//!   E[sin ũ_i sin ũ_j] = ½ (e^(−(Σ_ii+Σ_jj−2Σ_ij)/2) cos(μ_i − μ_j) − e^(−(Σ_ii+Σ_jj+2Σ_ij)/2)
-//!   cos(μ_i + μ_j)), and (Stein's lemma) Cov[z, sin ũ_i] = Cov[z, ũ_i] e^(−Σ_ii/2) cos μ_i;
+//! - squashing moments for ũ ~ N(μ, Σ): E\[sin ũ_i\] = e^(−Σ_ii/2) sin μ_i,
+//!   E\[sin ũ_i sin ũ_j\] = ½ (e^(−(Σ_ii+Σ_jj−2Σ_ij)/2) cos(μ_i − μ_j) − e^(−(Σ_ii+Σ_jj+2Σ_ij)/2)
+//!   cos(μ_i + μ_j)), and (Stein's lemma) Cov\[z, sin ũ_i\] = Cov\[z, ũ_i\] e^(−Σ_ii/2) cos μ_i;
 //! - the joint (z, v_prev, v) is taken Gaussian with those moments, the GP predicts Δ = z' − z
-//!   ([`crate::mm::predict`]), z' ~ N(m + M, S + S_Δ + C + Cᵀ), C = Cov[z, Δ], and v becomes the
+//!   ([`crate::mm::predict`]), z' ~ N(m + M, S + S_Δ + C + Cᵀ), C = Cov\[z, Δ\], and v becomes the
 //!   next v_prev ([`step_moments`]);
 //! - saturating cost c(z) = 1 − exp(−‖z‖² / (2 w²)) with expectation under N(m, S)
-//!   E[c] = 1 − w³ |w² I + S|^(−½) exp(−½ mᵀ (w² I + S)⁻¹ m) (3 state dimensions);
-//! - J(θ) = Σ_{t=1..H} E[c(z_t)] from z_0 ~ N(m_0, S_0).
+//!   E\[c\] = 1 − w³ |w² I + S|^(−½) exp(−½ mᵀ (w² I + S)⁻¹ m) (3 state dimensions);
+//! - J(θ) = Σ_{t=1..H} E\[c(z_t)\] from z_0 ~ N(m_0, S_0).
 
 use serde::{Deserialize, Serialize};
 
@@ -40,7 +40,7 @@ pub const N_PARAMS: usize = CONTROL_DIM * STATE_DIM + CONTROL_DIM;
 /// Jitter added to the state covariance after every step (numerical floor, scaled units²).
 pub const STATE_JITTER: f64 = 1e-10;
 
-/// The linear policy with sin squashing: v = (1 + sin(W z + b)) / 2 ∈ [0, 1]⁶.
+/// The linear policy with sin squashing: v = (1 + sin(W z + b)) / 2 ∈ \[0, 1\]⁶.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LinearPolicy {
     /// θ: W row-major (6 × 3), then b (6).
@@ -73,8 +73,8 @@ impl LinearPolicy {
     }
 }
 
-/// Moments of v = (1 + sin ũ)/2 for ũ ~ N(`mu`, `sigma`) (n × n): E[v] (n), Cov[v] (n × n) and
-/// the per-component factors ½ e^(−Σ_ii/2) cos μ_i with Cov[y, v_i] = Cov[y, ũ_i] · factor_i for
+/// Moments of v = (1 + sin ũ)/2 for ũ ~ N(`mu`, `sigma`) (n × n): E\[v\] (n), Cov\[v\] (n × n) and
+/// the per-component factors ½ e^(−Σ_ii/2) cos μ_i with Cov\[y, v_i\] = Cov\[y, ũ_i\] · factor_i for
 /// any y jointly Gaussian with ũ.
 pub fn squash_moments<T: Scalar>(mu: &[T], sigma: &[T]) -> (Vec<T>, Vec<T>, Vec<T>) {
     let n = mu.len();
@@ -104,7 +104,7 @@ pub fn squash_moments<T: Scalar>(mu: &[T], sigma: &[T]) -> (Vec<T>, Vec<T>, Vec<
     (mean, cov, fac)
 }
 
-/// E[1 − exp(−‖z‖²/(2w²))] for z ~ N(`m`, `s`) (3 and 3 × 3):
+/// E\[1 − exp(−‖z‖²/(2w²))\] for z ~ N(`m`, `s`) (3 and 3 × 3):
 /// 1 − w³ |w² I + S|^(−½) exp(−½ mᵀ (w² I + S)⁻¹ m).
 pub fn expected_saturating_cost<T: Scalar>(m: &[T], s: &[T], width: f64) -> Result<T, PilcoError> {
     let d = m.len();
@@ -122,7 +122,7 @@ pub fn expected_saturating_cost<T: Scalar>(m: &[T], s: &[T], width: f64) -> Resu
 /// One moment-matched step of the closed loop: from s = (z, v_prev) ~ N(m, S) (AUG_DIM and
 /// AUG_DIM², z scaled) to the distribution of s' = (z + Δ, v) under the policy `theta` and the
 /// model (which maps (z, v_prev, v) to Δ):
-/// Cov[z'] = S_zz + S_Δ + C_zΔ + C_zΔᵀ, Cov[z', v] = Cov[z, v] + Cov[Δ, v], Cov[v] from the
+/// Cov\[z'\] = S_zz + S_Δ + C_zΔ + C_zΔᵀ, Cov\[z', v\] = Cov\[z, v\] + Cov\[Δ, v\], Cov\[v\] from the
 /// squashing.
 pub fn step_moments<T: Scalar>(
     model: &GpModel,
@@ -223,7 +223,7 @@ pub fn step_moments<T: Scalar>(
     Ok((m2, s2))
 }
 
-/// The predicted state distributions and J(θ) = Σ_{t=1..H} E[c(z_t)].
+/// The predicted state distributions and J(θ) = Σ_{t=1..H} E\[c(z_t)\].
 #[derive(Debug, Clone)]
 pub struct Rollout<T> {
     /// J(θ).
