@@ -85,7 +85,7 @@ impl Scalar for f64 {
     }
 }
 
-/// A forward-mode dual number with `N` tangents: value `v` and derivatives `d\[k\]` = ∂v/∂θ_k.
+/// A forward-mode dual number with `N` tangents: value `v` and derivatives `d[k]` = ∂v/∂θ_k.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Dual<const N: usize> {
     /// The value.
