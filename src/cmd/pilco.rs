@@ -156,7 +156,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
         }
         if !json {
-            bar.println(format!(
+            // A hidden bar (stderr not a terminal) prints nothing: print the row directly.
+            let row = format!(
                 "{:7} {:6} {:8.2} {:8.2} {:8.2} {:8.2} {:8.2}   {:7.3} {:7.3} {:8.1}",
                 r.episode,
                 r.interaction_steps,
@@ -168,7 +169,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 r.predicted_cost,
                 r.measured_cost,
                 r.wall_s
-            ));
+            );
+            if bar.is_hidden() {
+                println!("{row}");
+            } else {
+                bar.println(row);
+            }
         }
         bar.set_message(format!("pilco {:.1} mm", r.max_abs_error_mm));
         bar.inc(1);
