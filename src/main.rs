@@ -36,6 +36,8 @@ enum Command {
     MetaTrain(cmd::meta_train::Args),
     /// Adapt a policy (meta-trained or random) to a new target by REINFORCE.
     Adapt(cmd::adapt::Args),
+    /// Model-based reference (no learning): IK through a model, then Jacobian feedback on the plant.
+    Reference(cmd::reference::Args),
     /// Run on the real arm (or the emulated device): check, vent, babble, control, finetune, emulate.
     RunHw(cmd::run_hw::Args),
     /// Summarise, dump, export or plot an MCAP log (also a cut-off one).
@@ -51,6 +53,7 @@ fn main() -> std::process::ExitCode {
         Command::TrainDynamics(a) => cmd::train_dynamics::run(a),
         Command::MetaTrain(a) => cmd::meta_train::run(a),
         Command::Adapt(a) => cmd::adapt::run(a),
+        Command::Reference(a) => cmd::reference::run(a),
         Command::RunHw(a) => cmd::run_hw::run(a),
         Command::Inspect(a) => cmd::inspect::run(a),
         Command::Demo(a) => cmd::demo::run(a),

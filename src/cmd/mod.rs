@@ -5,6 +5,7 @@ pub mod babble;
 pub mod demo;
 pub mod inspect;
 pub mod meta_train;
+pub mod reference;
 pub mod run_hw;
 pub mod scene;
 pub mod train_dynamics;

@@ -73,6 +73,7 @@ pub mod batch;
 pub mod config;
 pub mod error;
 pub mod reach;
+pub mod reference;
 pub mod step;
 pub mod task;
 pub mod vec;
@@ -85,6 +86,7 @@ pub use config::{
 };
 pub use error::EnvError;
 pub use reach::ReachEnv;
+pub use reference::{reference_control, ReferenceConfig, ReferenceResult};
 pub use step::{apply_action, reward, Observation, SeedStream, Step, StepInfo};
 pub use task::{Task, TaskDistribution, HARDWARE_TASK, PAPER_TASK_1, PAPER_TASK_2};
 pub use vec::{Autoreset, VecEnv, VecStep};
