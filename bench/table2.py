@@ -455,9 +455,9 @@ def figures(res: dict[str, Any], out: Path) -> None:
     import matplotlib.pyplot as plt
 
     colors = {"ppo": "C0", "a2c": "C1", "pilco": "C2", "maml": "C3", "reference": "C4"}
-    for xkey, fname, xlabel in (
-        ("wall_s", "error_vs_wall.png", "training wall time (s)"),
-        ("interaction_steps", "error_vs_steps.png", "interaction steps"),
+    for xkey, fname, xlabel, xfloor in (
+        ("wall_s", "error_vs_wall.png", "training wall time (s; start drawn at 0.01 s)", 0.01),
+        ("interaction_steps", "error_vs_steps.png", "interaction steps (start drawn at 10)", 10.0),
     ):
         fig, axes = plt.subplots(2, 2, figsize=(12, 8.5), sharey=True)
         for i, dyn_name in enumerate(("surrogate", "twin")):
@@ -467,12 +467,10 @@ def figures(res: dict[str, Any], out: Path) -> None:
                     if r["dynamics"] != dyn_name or r["task"] != task or r["status"] != "ok":
                         continue
                     pts = [c for c in r["curve"] if c.get(xkey) is not None]
-                    # Log x axis: a point at 0 is drawn at the first positive value's tenth.
-                    xs = [c[xkey] for c in pts]
-                    pos = [x for x in xs if x > 0]
-                    floor = (min(pos) / 10) if pos else 1.0
-                    xs = [x if x > 0 else floor for x in xs]
-                    ys = [max(c["max_abs_error_mm"], 1e-3) for c in pts]
+                    # Log axes: x below the floor (the start of training) is drawn at the floor,
+                    # errors below 0.1 mm at 0.1 mm.
+                    xs = [max(c[xkey], xfloor) for c in pts]
+                    ys = [max(c["max_abs_error_mm"], 0.1) for c in pts]
                     ax.plot(xs, ys, "-o", ms=2.5, color=colors[r["method"]], label=LABELS[r["method"]])
                 if task == "task1" and xkey == "wall_s":
                     for m, p in PAPER.items():
@@ -485,7 +483,7 @@ def figures(res: dict[str, Any], out: Path) -> None:
                 ax.set_title(f"{dyn_name}, {task.replace('task', 'Task ')} {TASKS[task]}")
                 ax.set_xlabel(xlabel)
                 if j == 0:
-                    ax.set_ylabel("final max abs error (mm)")
+                    ax.set_ylabel("final max abs error (mm; < 0.1 drawn at 0.1)")
                 ax.grid(True, which="both", alpha=0.3)
                 ax.legend(fontsize=7)
         fig.suptitle("Table 2 reproduced: final error of the deterministic policy during training "
@@ -549,7 +547,7 @@ def main() -> int:
     run = Runner(pcm_bin.resolve(), out, a.quiet)
     t_start = time.perf_counter()
     res: dict[str, Any] = {
-        "command": " ".join(["python", "bench/table2.py"] + sys.argv[1:]),
+        "command": shlex.join(["python", "bench/table2.py"] + sys.argv[1:]),
         "budget": budget,
         "sb3_timesteps": sb3_steps,
         "seed": a.seed,
