@@ -38,6 +38,8 @@ enum Command {
     Adapt(cmd::adapt::Args),
     /// PILCO (GP dynamics, moment matching, L-BFGS) for one target: the Table 2 baseline.
     Pilco(cmd::pilco::Args),
+    /// Model-based reference (no learning): IK through a model, then Jacobian feedback on the plant.
+    Reference(cmd::reference::Args),
     /// Run on the real arm (or the emulated device): check, vent, babble, control, finetune, emulate.
     RunHw(cmd::run_hw::Args),
     /// Summarise, dump, export or plot an MCAP log (also a cut-off one).
@@ -54,6 +56,7 @@ fn main() -> std::process::ExitCode {
         Command::MetaTrain(a) => cmd::meta_train::run(a),
         Command::Adapt(a) => cmd::adapt::run(a),
         Command::Pilco(a) => cmd::pilco::run(a),
+        Command::Reference(a) => cmd::reference::run(a),
         Command::RunHw(a) => cmd::run_hw::run(a),
         Command::Inspect(a) => cmd::inspect::run(a),
         Command::Demo(a) => cmd::demo::run(a),

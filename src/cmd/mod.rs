@@ -6,6 +6,7 @@ pub mod demo;
 pub mod inspect;
 pub mod meta_train;
 pub mod pilco;
+pub mod reference;
 pub mod run_hw;
 pub mod scene;
 pub mod train_dynamics;
