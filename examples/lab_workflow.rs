@@ -538,9 +538,10 @@ fn markdown(rows: &[Row], pipes: &[PipelineReport], args: &Args, n: usize) -> St
          {} targets per arm ({} set, seed {:#x}), reachable on that arm; each returned policy \
          judged by {} fresh plant episodes (mean max-abs final error, mm). Columns: plant \
          episodes spent. `episodes to 3 mm`: median over targets of the episodes the \
-         procedure's own evaluations took (∞: not within 400). `stayed`: of the targets whose \
+         procedure's own evaluations took (∞: not for half the targets within the run: 400 episodes, 2100 for W2's reinforce). `stayed`: of the targets whose \
          judged error reached 3 mm, the share that stayed ≤ 3 mm at every later budget.\n\n\
-         Command: `cargo run --release --example lab_workflow -- --out {}{}`\n\n",
+         Command: `cargo run --release --example lab_workflow -- --out {}{}`. Plant time: one episode \
+         is H = 10 periods, 1 s of arm time at 0.1 s per period (plus its reset).\n\n",
         n,
         if args.tuning { "tuning" } else { "held-out" },
         if args.tuning {
