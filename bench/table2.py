@@ -198,7 +198,8 @@ def run_sb3(algo: str, dyn_name: str, dyn: str, task: str, steps: int, seed: int
 
 
 def run_pilco(run: Runner, dyn_name: str, dyn: str, task: str, have: bool) -> dict[str, Any]:
-    args = ["pilco", "--target", fmt_target(TASKS[task]), "--dynamics", dyn, "--json"]
+    log = run.logs / f"pilco-{dyn_name}-{task}.mcap"
+    args = ["pilco", "--target", fmt_target(TASKS[task]), "--dynamics", dyn, "--json", "--log", run.rel(log)]
     cmd = run.command(args)
     if not have:
         return row("pilco", dyn_name, task, status="not run", command=cmd, note="this pcm has no `pilco` subcommand")
