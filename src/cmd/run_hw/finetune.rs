@@ -70,12 +70,12 @@ pub struct Args {
     #[arg(long, value_name = "DIR")]
     surrogate: Option<PathBuf>,
     /// Fine-tuning settings (TOML, the fields of `FinetuneConfig`: method, episodes,
-    /// stop_error_mm, gain, eval_episodes, patience, and the tables [reinforce] and [surrogate]
+    /// stop_error_mm, gain, eval_episodes, patience, and the tables `[reinforce]` and `[surrogate]`
     /// of `AdaptConfig` fields).
     #[arg(long = "finetune", value_name = "FILE.toml")]
     finetune_config: Option<PathBuf>,
     /// Adaptation settings of the reinforce method (TOML, the fields of `AdaptConfig`, as
-    /// `pcm adapt --config`; replaces the [reinforce] table of --finetune).
+    /// `pcm adapt --config`; replaces the `[reinforce]` table of --finetune).
     #[arg(long, value_name = "FILE.toml")]
     adapt: Option<PathBuf>,
     /// Most arm episodes to spend, evaluations included (overrides --finetune).
