@@ -6,18 +6,24 @@ thread is inside the native call, and pytest's own process must not be the one i
 from __future__ import annotations
 
 import os
+import queue
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import pytest
 
 CHILD = textwrap.dedent(
     """
-    import sys, time
+    import signal, sys, time
     import pcm
+    # A process started in the background by a non-interactive shell (as CI may be) inherits
+    # SIGINT ignored, and Python then installs no KeyboardInterrupt handler: restore it, as an
+    # interactive session has it.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     call = sys.argv[1]
     state = {"started": False}
 
@@ -56,16 +62,31 @@ def test_ctrl_c_raises_keyboard_interrupt_within_a_second(call: str) -> None:
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
-    try:
+    lines: queue.Queue[str] = queue.Queue()
+
+    def pump() -> None:
         assert p.stdout is not None
-        line = p.stdout.readline().strip()
-        assert line == "started", (line, p.stderr.read() if p.stderr else "")
+        for out in p.stdout:
+            lines.put(out.strip())
+        lines.put("<eof>")
+
+    threading.Thread(target=pump, daemon=True).start()
+
+    def next_line(timeout: float) -> str:
+        try:
+            return lines.get(timeout=timeout)
+        except queue.Empty:
+            return f"<nothing within {timeout} s>"
+
+    try:
+        line = next_line(120.0)
+        assert line == "started", line
         time.sleep(0.3)  # well inside the call (the first report came from it)
         sent = time.perf_counter()
         p.send_signal(signal.SIGINT)
-        line = p.stdout.readline().strip()
+        line = next_line(30.0)
         elapsed = time.perf_counter() - sent
-        assert line == "interrupted", (line, p.stderr.read() if p.stderr else "")
+        assert line == "interrupted", line
         assert elapsed < 1.0, f"KeyboardInterrupt came {elapsed:.2f} s after SIGINT"
         assert p.wait(timeout=10) == 0
     finally:
