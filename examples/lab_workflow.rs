@@ -272,21 +272,21 @@ impl Snapshots {
         spent: usize,
         wall_s: f64,
     ) -> anyhow::Result<Curve> {
-        // Later snapshots overwrite earlier ones for the budgets they fit: walk the budgets
-        // and carry the last policy forward.
+        // A budget without a snapshot of its own returns what the previous one did: judge each
+        // distinct policy once.
         let mut out = Vec::new();
-        let mut cur = init.clone();
-        let mut cache: Option<(usize, f64)> = None;
-        for (i, p) in self.at.iter().enumerate() {
+        let mut cur = init;
+        let mut judged: Option<f64> = None;
+        for p in &self.at {
             if let Some(p) = p {
-                cur = p.clone();
-                cache = None;
+                cur = p;
+                judged = None;
             }
-            let e = match cache {
-                Some((_, e)) => e,
-                None => judge(&cur, plant, env_cfg, target)?,
+            let e = match judged {
+                Some(e) => e,
+                None => judge(cur, plant, env_cfg, target)?,
             };
-            cache = Some((i, e));
+            judged = Some(e);
             out.push(e);
         }
         Ok(Curve {
@@ -327,7 +327,7 @@ fn reinforce(
     let mut best: Option<(f64, GaussianMlp<f32>)> = None;
     let mut spent = 0;
     // With keep_best the procedure returns its best evaluation so far, else its last policy.
-    let s = adapt_with(&mut pol, &mut env, &mut ev, &cfg, |r, p| {
+    adapt_with(&mut pol, &mut env, &mut ev, &cfg, |r, p| {
         spent = (r.update + 1) * per;
         let ret = if keep_best {
             if best.as_ref().is_none_or(|(b, _)| r.max_abs_error_mm < *b) {
@@ -341,7 +341,6 @@ fn reinforce(
         };
         snaps.seen(spent, r.max_abs_error_mm, &ret);
     })?;
-    let _ = s;
     snaps.curve(
         init,
         plant,
@@ -457,26 +456,21 @@ fn quantile(v: &[f64], q: f64) -> f64 {
     v[lo] + (v[hi] - v[lo]) * (pos - lo as f64)
 }
 
+/// Median of episode counts where `None` (never) counts as infinite; `None` when the median is.
 fn median_opt(v: &[Option<usize>]) -> Option<f64> {
     let mut x: Vec<f64> = v
         .iter()
         .map(|o| o.map_or(f64::INFINITY, |e| e as f64))
         .collect();
+    if x.is_empty() {
+        return None;
+    }
     x.sort_by(f64::total_cmp);
-    let m = quantile_inf(&x, 0.5);
-    m.is_finite().then_some(m)
-}
-
-fn quantile_inf(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let pos = q * (sorted.len() - 1) as f64;
+    let pos = 0.5 * (x.len() - 1) as f64;
     let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    if sorted[hi].is_infinite() {
-        return f64::INFINITY;
-    }
-    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+    x[hi]
+        .is_finite()
+        .then(|| x[lo] + (x[hi] - x[lo]) * (pos - lo as f64))
 }
 
 fn rows(arm: &str, results: &[TargetResult]) -> Vec<Row> {

@@ -27,7 +27,7 @@ use anyhow::Context;
 use pcm_core::{Position, Pressures};
 use pcm_env::DynamicsSource;
 use pcm_env::{EnvConfig, Task, TaskDistribution, VecEnv, PAPER_TASK_1, PAPER_TASK_2};
-use pcm_maml::plant::FinetuneConfig;
+use pcm_maml::plant::{max_abs, FinetuneConfig};
 use pcm_maml::rollout::derive_seed;
 use pcm_maml::{ActionMode, AdaptConfig, AdaptSummary, GaussianMlp, MamlConfig, Trainer};
 use pcm_surrogate::{self as sur, TrainConfig};
@@ -371,10 +371,6 @@ fn adapt_one(
         },
         pol,
     ))
-}
-
-fn max_abs(e: &[f64; 3]) -> f64 {
-    e.iter().fold(0.0, |m: f64, v| m.max(v.abs()))
 }
 
 fn curve(s: &AdaptSummary, f: impl Fn(&pcm_maml::UpdateRecord) -> f64) -> Vec<(f64, f64)> {

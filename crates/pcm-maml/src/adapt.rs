@@ -277,6 +277,8 @@ pub enum StopReason {
 struct Best<T> {
     params: Vec<T>,
     update: usize,
+    /// Index of the evaluation (0, 1, … in the order reported) that saw this policy.
+    evaluation: usize,
     max_abs_error_mm: f64,
 }
 
@@ -297,6 +299,7 @@ pub struct Adapter<T: Float> {
     cfg: AdaptConfig,
     adam: Adam<T>,
     update: usize,
+    evaluations: usize,
     step_scale: f64,
     best: Option<Best<T>>,
     since_best: usize,
@@ -319,6 +322,7 @@ impl<T: Float> Adapter<T> {
             cfg: cfg.clone(),
             adam,
             update: 0,
+            evaluations: 0,
             step_scale: 1.0,
             best: None,
             since_best: 0,
@@ -366,12 +370,14 @@ impl<T: Float> Adapter<T> {
             self.best = Some(Best {
                 params: pol.params().to_vec(),
                 update: self.update,
+                evaluation: self.evaluations,
                 max_abs_error_mm,
             });
             self.since_best = 0;
         } else {
             self.since_best += 1;
         }
+        self.evaluations += 1;
         let c = &self.cfg;
         if c.stop_error_mm > 0.0 && max_abs_error_mm <= c.stop_error_mm {
             return Verdict::Converged(StopReason::ErrorReached);
@@ -395,15 +401,16 @@ impl<T: Float> Adapter<T> {
     }
 
     /// End the procedure: with `keep_best`, put the best evaluated policy into `pol`. Returns
-    /// the number of updates the returned policy had taken (`None`: nothing was evaluated, or
-    /// `keep_best` is off and `pol` is the last policy).
+    /// the index of the evaluation that saw it, in the order [`Adapter::evaluated`] was called
+    /// (`None`: nothing finite was evaluated, or `keep_best` is off and `pol` is the last
+    /// policy). With reverts this differs from its number of updates ([`Adapter::best`]).
     pub fn finish(&self, pol: &mut GaussianMlp<T>) -> Option<usize> {
         if !self.cfg.keep_best {
             return None;
         }
         let b = self.best.as_ref()?;
         pol.params_mut().copy_from_slice(&b.params);
-        Some(b.update)
+        Some(b.evaluation)
     }
 
     /// One update on trajectories sampled with `pol`: returns, baseline, advantages
@@ -502,17 +509,11 @@ pub fn adapt_with<B: BatchDynamics, E: BatchDynamics, T: Float>(
             }
         }
     }
-    // The returned policy: the best evaluated with `keep_best`, else the last.
-    let returned = match adapter.finish(pol) {
-        Some(_) => records
-            .iter()
-            .enumerate()
-            .filter(|(_, r)| r.max_abs_error_mm.is_finite())
-            .min_by(|a, b| a.1.max_abs_error_mm.total_cmp(&b.1.max_abs_error_mm))
-            .map(|(i, _)| i),
-        None => None,
-    }
-    .unwrap_or(records.len().saturating_sub(1));
+    // The returned policy: the best evaluated with `keep_best` (one record per evaluation, so
+    // its evaluation index is its record), else the last.
+    let returned = adapter
+        .finish(pol)
+        .unwrap_or(records.len().saturating_sub(1));
     let last = records
         .get(returned)
         .cloned()
