@@ -29,6 +29,7 @@ fn pct(v: &[f64], q: f64) -> f64 {
 /// One adaptation's outcome.
 struct Outcome {
     to3: Option<usize>,
+    at10: f64,
     at60: f64,
     last: f64,
     twin: f64,
@@ -125,6 +126,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let (_, e_twin, _) = pcm_maml::adapt::evaluate(&pol, &mut tw, 7)?;
                 let o = Outcome {
                     to3: s.updates_to_3mm,
+                    at10: s.records.get(10).map_or(f64::NAN, |r| r.max_abs_error_mm),
                     at60: s.records.get(60).map_or(f64::NAN, |r| r.max_abs_error_mm),
                     last: s.max_abs_error_mm,
                     twin: e_twin.iter().fold(0.0, |m, e| f64::max(m, e.abs())),
@@ -132,7 +134,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let trace: Vec<String> = s
                     .records
                     .iter()
-                    .step_by(10)
+                    .step_by(if updates <= 100 { 5 } else { 10 })
                     .map(|r| format!("{:.1}", r.max_abs_error_mm))
                     .collect();
                 println!(
@@ -150,15 +152,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .map(|o| o.to3.map_or(f64::INFINITY, |u| u as f64))
                 .collect();
             let col = |f: fn(&Outcome) -> f64| out.iter().map(f).collect::<Vec<_>>();
-            let (at60, last, tw) = (col(|o| o.at60), col(|o| o.last), col(|o| o.twin));
+            let (at10, at60, last, tw) = (
+                col(|o| o.at10),
+                col(|o| o.at60),
+                col(|o| o.last),
+                col(|o| o.twin),
+            );
+            let within = |n: f64| to3.iter().filter(|&&u| u <= n).count();
             println!(
-                "SUMMARY {set} {init}: reached 3 mm {}/{}; updates to 3 mm median {} p90 {}; \
-                 max|e| at update 60 median {:.2} p90 {:.2}; final ({updates}) median {:.2} p90 {:.2}; \
+                "SUMMARY {set} {init}: reached 3 mm {}/{} (within 20: {}, within 100: {}); \
+                 updates to 3 mm median {} p90 {}; max|e| at update 10 median {:.2} p90 {:.2}; \
+                 at update 60 median {:.2} p90 {:.2}; final ({updates}) median {:.2} p90 {:.2}; \
                  on the twin median {:.2} p90 {:.2} mm",
                 to3.iter().filter(|u| u.is_finite()).count(),
                 out.len(),
+                within(20.0),
+                within(100.0),
                 pct(&to3, 0.5),
                 pct(&to3, 0.9),
+                pct(&at10, 0.5),
+                pct(&at10, 0.9),
                 pct(&at60, 0.5),
                 pct(&at60, 0.9),
                 pct(&last, 0.5),

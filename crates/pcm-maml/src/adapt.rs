@@ -15,6 +15,7 @@
 //! transient's large errors dominate the normalised gradient and σ ≈ 0.2–0.5 (20–50 kPa per
 //! step) hides the last millimetres in sampling noise.
 
+use crate::inner::InnerUpdate;
 use crate::meta::{inner_eval, sgd_params};
 use crate::policy::GaussianMlp;
 use crate::returns::{check_discount, AdvantageNorm};
@@ -34,6 +35,11 @@ pub enum Optimizer {
     Adam,
     /// Plain gradient descent with step `alpha`.
     Sgd,
+    /// Meta-SGD's own update: after the meta-policy's K learned inner steps, keep taking its
+    /// last step (the per-parameter step sizes α_{K−1}, its normalisation and log-std ℓ_K
+    /// unless the schedule is on). A policy without an inner update (a random
+    /// initialisation) falls back to Adam.
+    Learned,
 }
 
 /// Settings of [`adapt`] (TOML/JSON; unknown fields rejected, missing ones defaulted).
@@ -87,6 +93,12 @@ pub struct AdaptConfig {
     /// Stop (converged) as soon as an evaluation's max-abs final error is ≤ this, mm (0: never).
     /// On a plant every update costs `trajectories` episodes: stopping there saves arm time.
     pub stop_error_mm: f64,
+    /// Apply the meta-policy's learned inner update ([`crate::InnerUpdate`], the K steps that
+    /// meta-training optimised, with their step sizes, advantage normalisation and log-std
+    /// ℓ₀ … ℓ_K) as the first K updates, then continue with `optimizer` and the log-std
+    /// schedule from update K + 1 on. Ignored for a policy without one (a random
+    /// initialisation). The adapted policy never carries it.
+    pub inner_update: bool,
     /// Seed of the sampling noise and the environment noise.
     pub seed: u64,
 }
@@ -112,6 +124,7 @@ impl Default for AdaptConfig {
             shrink: 0.5,
             max_shrinks: 0,
             stop_error_mm: 0.0,
+            inner_update: true,
             seed: 0,
         }
     }
@@ -297,6 +310,7 @@ struct Best<T> {
 #[derive(Debug, Clone)]
 pub struct Adapter<T: Float> {
     cfg: AdaptConfig,
+    inner: Option<InnerUpdate<T>>,
     adam: Adam<T>,
     update: usize,
     evaluations: usize,
@@ -307,10 +321,12 @@ pub struct Adapter<T: Float> {
 }
 
 impl<T: Float> Adapter<T> {
-    /// Start adapting `pol`: check the settings and set the log-std of update 0 when the
-    /// exploration schedule is on.
+    /// Start adapting `pol`: check the settings, take the policy's inner update (applied as the
+    /// first updates with [`AdaptConfig::inner_update`]; removed from `pol` either way) and set
+    /// the log-std of update 0.
     pub fn new(cfg: &AdaptConfig, pol: &mut GaussianMlp<T>) -> Result<Self, MamlError> {
         cfg.validate()?;
+        let inner = pol.take_inner().filter(|_| cfg.inner_update);
         let adam = Adam::<T>::new(
             AdamConfig {
                 lr: cfg.lr,
@@ -320,6 +336,7 @@ impl<T: Float> Adapter<T> {
         );
         let a = Self {
             cfg: cfg.clone(),
+            inner,
             adam,
             update: 0,
             evaluations: 0,
@@ -332,8 +349,17 @@ impl<T: Float> Adapter<T> {
         Ok(a)
     }
 
+    /// Whether update `u` is one of the inner update's steps.
+    fn learned(&self, u: usize) -> Option<&InnerUpdate<T>> {
+        self.inner.as_ref().filter(|i| u < i.steps())
+    }
+
+    /// The log-std of update u: ℓ_u of the inner update for u ≤ K (the policy's own when it
+    /// schedules none), then the configured schedule.
     fn schedule(&self, pol: &mut GaussianMlp<T>) {
-        if self.cfg.log_std_schedule {
+        if let Some(i) = self.inner.as_ref().filter(|i| self.update <= i.steps()) {
+            i.prepare(self.update, pol);
+        } else if self.cfg.log_std_schedule {
             let o = pol.log_std_offset();
             let l = T::from_f64(self.cfg.log_std_at(self.update));
             pol.params_mut()[o..].fill(l);
@@ -414,18 +440,34 @@ impl<T: Float> Adapter<T> {
     }
 
     /// One update on trajectories sampled with `pol`: returns, baseline, advantages
-    /// ([`AdaptConfig::advantage_norm`]), ∇L_in, then the SGD step θ − α∇L_in for the first
-    /// `sgd_first` updates (or always with [`Optimizer::Sgd`]) and Adam otherwise, both scaled
-    /// by the shrinks so far; then the scheduled log-std of the next update. A non-finite loss
+    /// ([`AdaptConfig::advantage_norm`]), ∇L_in, then for the first K updates the learned inner
+    /// step ([`InnerUpdate::apply`], with its own normalisation), then the SGD step θ − α∇L_in
+    /// for the first `sgd_first` updates (or always with [`Optimizer::Sgd`]) and Adam otherwise,
+    /// all scaled by the shrinks so far; then the log-std of the next update. A non-finite loss
     /// or gradient never reaches the policy: the step is skipped (returns `false`) and the
     /// schedule still advances.
     pub fn update(&mut self, pol: &mut GaussianMlp<T>, batch: &Rollout) -> Result<bool, MamlError> {
         let c = &self.cfg;
-        let samples = batch.to_samples::<T>(c.gamma, c.gae_lambda, c.advantage_norm)?;
+        // The inner update's step k: its own steps first, then with `Optimizer::Learned` its
+        // last one again.
+        let learned = self
+            .learned(self.update)
+            .map(|i| (i, self.update))
+            .or_else(|| {
+                self.inner
+                    .as_ref()
+                    .filter(|_| c.optimizer == Optimizer::Learned)
+                    .map(|i| (i, i.steps() - 1))
+            });
+        let norm = learned.map_or(c.advantage_norm, |(i, _)| i.advantage_norm());
+        let samples = batch.to_samples::<T>(c.gamma, c.gae_lambda, norm)?;
         let inner = inner_eval(pol, &samples)?;
         let finite = inner.loss.is_finite() && pcm_num::all_finite(&inner.grad);
         if finite {
-            if self.update < c.sgd_first || c.optimizer == Optimizer::Sgd {
+            if let Some((i, k)) = learned {
+                let p = i.apply(k, pol, &inner.grad, self.step_scale);
+                pol.params_mut().copy_from_slice(&p);
+            } else if self.update < c.sgd_first || c.optimizer == Optimizer::Sgd {
                 let p = sgd_params(pol.params(), &inner.grad, c.alpha * self.step_scale);
                 pol.params_mut().copy_from_slice(&p);
             } else {
@@ -636,6 +678,94 @@ mod tests {
             act_dim: 6,
         };
         GaussianMlp::<f64>::init(arch, 0.0, 1).unwrap()
+    }
+
+    #[test]
+    fn the_learned_inner_update_is_applied_first_then_the_optimiser() {
+        // A meta-policy with K = 2 learned steps (distinct per-parameter step sizes, its own
+        // normalisation and log-std ℓ₀ … ℓ₂), adapted with Adam: updates 0 and 1 must be
+        // exactly InnerUpdate::apply on the batch's gradient, update 2 Adam with the schedule.
+        let mut meta = small_policy();
+        let mut u = InnerUpdate::constant(
+            &meta,
+            2,
+            0.05,
+            vec![-1.0, -1.3, -1.7],
+            AdvantageNorm::Task,
+            true,
+        )
+        .unwrap();
+        let flat: Vec<f64> = u
+            .alpha_flat()
+            .iter()
+            .enumerate()
+            .map(|(i, &a)| a * (1.0 + (i % 7) as f64 / 7.0))
+            .collect();
+        u.set_alpha_flat(&flat);
+        meta.set_inner(Some(u.clone())).unwrap();
+        let cfg = AdaptConfig {
+            updates: 3,
+            trajectories: 4,
+            ..AdaptConfig::default()
+        };
+        let mut pol = meta.clone();
+        let mut a = Adapter::new(&cfg, &mut pol).unwrap();
+        assert!(
+            pol.inner().is_none(),
+            "the adapted policy must not carry the update"
+        );
+        let o = pol.log_std_offset();
+        let mut env = small_env(4);
+        for k in 0..3 {
+            let want_ls = u.log_std_at(k).unwrap();
+            assert!(
+                pol.params()[o..].iter().all(|&l| l == want_ls),
+                "update {k}"
+            );
+            let batch = rollout(
+                &mut env,
+                &pol,
+                10 + k as u64,
+                ActionMode::Sample(20 + k as u64),
+            )
+            .unwrap();
+            let before = pol.clone();
+            a.update(&mut pol, &batch).unwrap();
+            if k < 2 {
+                let d = batch
+                    .to_samples::<f64>(0.99, 1.0, AdvantageNorm::Task)
+                    .unwrap();
+                let g = inner_eval(&before, &d).unwrap().grad;
+                assert_eq!(pol.params(), &u.apply(k, &before, &g, 1.0)[..], "step {k}");
+            } else {
+                // Adam (a step of ≈ lr per parameter), then the schedule's log-std of update 3.
+                let moved = pol.params()[..o]
+                    .iter()
+                    .zip(&before.params()[..o])
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0.0, f64::max);
+                assert!(moved > 0.0 && moved <= 1.01 * cfg.lr, "Adam step {moved}");
+                assert!(pol.params()[o..].iter().all(|&l| l == cfg.log_std_at(3)));
+            }
+        }
+        // Off: the same policy is adapted by Adam from the first update.
+        let mut pol = meta.clone();
+        let off = AdaptConfig {
+            inner_update: false,
+            ..cfg.clone()
+        };
+        let mut a = Adapter::new(&off, &mut pol).unwrap();
+        assert!(pol.inner().is_none());
+        assert!(pol.params()[o..].iter().all(|&l| l == off.log_std_at(0)));
+        let batch = rollout(&mut env, &pol, 10, ActionMode::Sample(20)).unwrap();
+        let before = pol.clone();
+        a.update(&mut pol, &batch).unwrap();
+        let moved = pol.params()[..o]
+            .iter()
+            .zip(&before.params()[..o])
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        assert!(moved <= 1.01 * off.lr, "{moved}");
     }
 
     #[test]

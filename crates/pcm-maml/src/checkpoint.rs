@@ -1,11 +1,13 @@
 //! Policy files and training checkpoints: safetensors weights with a JSON metadata record.
 //!
 //! One file, `policy.safetensors`, holds the tensors `layers.{l}.weight` (out × in),
-//! `layers.{l}.bias` and `log_std` in f32, and under the safetensors metadata key `pcm` a JSON
+//! `layers.{l}.bias` and `log_std` in f32 — a meta-policy also its learned inner update's step
+//! sizes `inner.alpha.{k}` (one per parameter, in the flat order of the others) — and under the safetensors metadata key `pcm` a JSON
 //! [`PolicyMeta`] record: format, crate version, architecture, units, the training configuration,
 //! the iteration and the random-stream state (so `--resume` continues exactly). A copy of the
 //! record is written next to it as `policy.json` for people. Both are written atomically.
 
+use crate::inner::{InnerMeta, InnerUpdate};
 use crate::policy::{Arch, GaussianMlp};
 use crate::MamlError;
 use serde::{Deserialize, Serialize};
@@ -48,6 +50,10 @@ pub struct PolicyMeta {
     pub rng: RngState,
     /// The configuration that produced the policy (JSON; `null` if none).
     pub config: serde_json::Value,
+    /// The settings of the policy's inner update, when it has one (a meta-policy; its step
+    /// sizes are the tensors `inner.alpha.{k}`). Written by [`save`] from the policy.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inner: Option<InnerMeta>,
 }
 
 impl PolicyMeta {
@@ -66,8 +72,14 @@ impl PolicyMeta {
                 next_iteration: iteration,
             },
             config,
+            inner: None,
         }
     }
+}
+
+/// Name of the tensor of α_k.
+fn alpha_tensor(k: usize) -> String {
+    format!("inner.alpha.{k}")
 }
 
 fn ck_err(path: &Path, reason: impl Into<String>) -> MamlError {
@@ -100,16 +112,21 @@ pub fn save(dir: &Path, pol: &GaussianMlp<f32>, meta: &PolicyMeta) -> Result<(),
         path: dir.display().to_string(),
         source: e,
     })?;
+    let mut meta = meta.clone();
+    meta.inner = pol.inner().map(|u| u.meta().clone());
+    let meta = &meta;
     let json = serde_json::to_string(meta).map_err(|e| ck_err(dir, e.to_string()))?;
     let params = pol.params();
+    let le = |v: &[f32]| v.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>();
     let mut bytes: Vec<(String, Vec<u8>, Vec<usize>)> = Vec::new();
     for (name, off, shape) in pol.blocks() {
         let len: usize = shape.iter().product();
-        let b: Vec<u8> = params[off..off + len]
-            .iter()
-            .flat_map(|v| v.to_le_bytes())
-            .collect();
-        bytes.push((name, b, shape));
+        bytes.push((name, le(&params[off..off + len]), shape));
+    }
+    if let Some(u) = pol.inner() {
+        for k in 0..u.steps() {
+            bytes.push((alpha_tensor(k), le(u.alpha(k)), vec![pol.n_params()]));
+        }
     }
     let views = bytes
         .iter()
@@ -169,9 +186,8 @@ pub fn load(path: &Path) -> Result<(GaussianMlp<f32>, PolicyMeta), MamlError> {
         .map_err(|e| ck_err(&file, format!("not a safetensors file: {e}")))?;
     let n = meta.arch.n_params();
     let shell = GaussianMlp::<f32>::new(meta.arch.clone(), vec![0.0; n])?;
-    let mut params = vec![0.0f32; n];
-    for (name, off, shape) in shell.blocks() {
-        let t = st.tensor(&name).map_err(|_| {
+    let read = |name: &str, shape: &[usize], out: &mut [f32]| -> Result<(), MamlError> {
+        let t = st.tensor(name).map_err(|_| {
             ck_err(
                 &file,
                 format!("missing tensor {name} for architecture {:?}", meta.arch),
@@ -183,7 +199,7 @@ pub fn load(path: &Path) -> Result<(GaussianMlp<f32>, PolicyMeta), MamlError> {
                 format!("tensor {name} has dtype {:?}, expected F32", t.dtype()),
             ));
         }
-        if t.shape() != shape.as_slice() {
+        if t.shape() != shape {
             return Err(ck_err(
                 &file,
                 format!(
@@ -192,25 +208,40 @@ pub fn load(path: &Path) -> Result<(GaussianMlp<f32>, PolicyMeta), MamlError> {
                 ),
             ));
         }
-        let len: usize = shape.iter().product();
-        for (i, c) in t.data().chunks_exact(4).take(len).enumerate() {
-            params[off + i] = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+        for (o, c) in out.iter_mut().zip(t.data().chunks_exact(4)) {
+            *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
         }
+        if !pcm_num::all_finite(out) {
+            return Err(ck_err(&file, format!("non-finite values in tensor {name}")));
+        }
+        Ok(())
+    };
+    let mut params = vec![0.0f32; n];
+    for (name, off, shape) in shell.blocks() {
+        let len: usize = shape.iter().product();
+        read(&name, &shape, &mut params[off..off + len])?;
     }
-    if !pcm_num::all_finite(&params) {
-        return Err(ck_err(&file, "non-finite weights"));
-    }
-    if st.len() != shell.blocks().len() {
+    let steps = meta.inner.as_ref().map_or(0, |m| m.steps);
+    let expected = shell.blocks().len() + steps;
+    if st.len() != expected {
         return Err(ck_err(
             &file,
             format!(
-                "{} tensors, expected {} for this architecture",
-                st.len(),
-                shell.blocks().len()
+                "{} tensors, expected {expected} for this architecture",
+                st.len()
             ),
         ));
     }
-    Ok((shell.with_params(params)?, meta))
+    let mut pol = shell.with_params(params)?;
+    if let Some(m) = &meta.inner {
+        let mut alpha = vec![vec![0.0f32; n]; m.steps];
+        for (k, a) in alpha.iter_mut().enumerate() {
+            read(&alpha_tensor(k), &[n], a)?;
+        }
+        let u = InnerUpdate::new(alpha, m.clone(), n).map_err(|e| ck_err(&file, e.to_string()))?;
+        pol.set_inner(Some(u))?;
+    }
+    Ok((pol, meta))
 }
 
 #[cfg(test)]
@@ -236,6 +267,35 @@ mod tests {
         assert_eq!(q.params(), p.params());
         assert_eq!(m, meta);
         assert!(dir.path().join(META_FILE).exists());
+    }
+
+    #[test]
+    fn the_inner_update_round_trips_with_the_policy() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut p = small();
+        let mut u = InnerUpdate::constant(
+            &p,
+            2,
+            0.1,
+            vec![-1.5, -1.6, -1.7],
+            crate::AdvantageNorm::PerStep,
+            true,
+        )
+        .unwrap();
+        let flat: Vec<f32> = (0..u.alpha_flat().len()).map(|i| 0.01 * i as f32).collect();
+        u.set_alpha_flat(&flat);
+        p.set_inner(Some(u.clone())).unwrap();
+        let meta = PolicyMeta::new(p.arch().clone(), 7, 42, serde_json::Value::Null);
+        save(dir.path(), &p, &meta).unwrap();
+        let (q, m) = load(dir.path()).unwrap();
+        assert_eq!(q.params(), p.params());
+        assert_eq!(q.inner(), Some(&u));
+        assert_eq!(m.inner.as_ref(), Some(u.meta()));
+        // Saved without one, it loads without one.
+        let mut plain = p.clone();
+        plain.set_inner(None).unwrap();
+        save(dir.path(), &plain, &meta).unwrap();
+        assert!(load(dir.path()).unwrap().0.inner().is_none());
     }
 
     #[test]

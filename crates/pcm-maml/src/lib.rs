@@ -6,8 +6,11 @@
 //! - [`baseline`], [`returns`]: the linear feature baseline, discounted returns, GAE(λ),
 //!   advantage normalisation;
 //! - [`cg`]: conjugate gradients;
-//! - [`meta`]: the MAML objective through one REINFORCE inner step, the second-order
-//!   meta-gradient, the meta-Fisher product and the TRPO outer step with its line search;
+//! - [`inner`]: the inner update — K REINFORCE steps with per-parameter step sizes (learned
+//!   with Meta-SGD) and a scheduled exploration noise — that meta-training optimises and
+//!   adaptation applies first;
+//! - [`meta`]: the MAML objective through the inner update, the second-order meta-gradient,
+//!   the meta-Fisher product and the TRPO outer step with its line search;
 //! - [`mod@rollout`]: batched trajectories through a `pcm_env::VecEnv`;
 //! - [`trainer`]: the meta-trainer with checkpoints and resume ([`checkpoint`]);
 //! - [`mod@adapt`]: fast adaptation to a new target by REINFORCE, with the SPEC §8 metrics.
@@ -24,6 +27,7 @@ pub mod baseline;
 pub mod cg;
 pub mod checkpoint;
 mod error;
+pub mod inner;
 pub mod meta;
 pub mod plant;
 pub mod policy;
@@ -36,7 +40,8 @@ pub use adapt::{
     Verdict,
 };
 pub use error::MamlError;
-pub use meta::{trpo_step, MetaProblem, Samples, StepReport, TrpoConfig};
+pub use inner::{InnerMeta, InnerUpdate};
+pub use meta::{trpo_step, MetaProblem, MetaTask, Samples, StepReport, TrpoConfig};
 pub use policy::{mean_kl, Arch, Backward, Forward, GaussianMlp, RForward};
 pub use returns::AdvantageNorm;
 pub use rollout::{rollout, ActionMode, Rollout};

@@ -1,4 +1,8 @@
-//! The MAML objective through one REINFORCE inner step, and its TRPO outer step (SPEC §7).
+//! The MAML objective through REINFORCE inner steps, and its TRPO outer step (SPEC §7).
+//!
+//! The paper's case, one inner step of constant α, is written out below; [`MetaProblem`]
+//! generalises it to the K steps and learned step sizes α_k of an [`InnerUpdate`] (Meta-SGD),
+//! with the derivatives written next to it.
 //!
 //! For task i with inner data D_i (normalised advantages Â) and post-adaptation data D'_i:
 //! - inner loss L_in,i(θ) = −(1/N) Σ_n Â_n log π_θ(a_n|s_n), adapted θ'_i(θ) = θ − α ∇L_in,i(θ);
@@ -12,7 +16,9 @@
 //! gradients, scales to the KL radius and line-searches with re-adaptation on the stored data.
 
 use crate::cg::conjugate_gradient;
+use crate::inner::InnerUpdate;
 use crate::policy::{mean_kl, Backward, Forward, GaussianMlp};
+use crate::returns::AdvantageNorm;
 use crate::MamlError;
 use pcm_num::Float;
 use rayon::prelude::*;
@@ -89,6 +95,9 @@ pub struct TrpoConfig {
     pub ls_ratio: f64,
     /// Drop the (I − αH_i) factors (first-order MAML).
     pub first_order: bool,
+    /// Meta-SGD: learn the per-parameter step sizes α_k of the policy's inner update in the
+    /// outer step, beside θ (they are then part of the meta-parameters φ = (θ, α)).
+    pub meta_sgd: bool,
 }
 
 impl Default for TrpoConfig {
@@ -101,6 +110,7 @@ impl Default for TrpoConfig {
             ls_steps: 15,
             ls_ratio: 0.8,
             first_order: false,
+            meta_sgd: false,
         }
     }
 }
@@ -141,8 +151,34 @@ impl TrpoConfig {
     }
 }
 
+/// One task's data for the outer step: D_0 … D_{K−1}, sampled by θ_0 … θ_{K−1} for the inner
+/// steps, and D_K = D', sampled by the adapted θ_K for the outer surrogate.
+#[derive(Debug, Clone)]
+pub struct MetaTask<T> {
+    /// D_k of the inner steps, k = 0 … K − 1.
+    pub inner: Vec<Samples<T>>,
+    /// The post-adaptation data D'.
+    pub outer: Samples<T>,
+}
+
+impl<T> From<(Samples<T>, Samples<T>)> for MetaTask<T> {
+    /// One inner step: (D, D').
+    fn from((d_in, d_out): (Samples<T>, Samples<T>)) -> Self {
+        Self {
+            inner: vec![d_in],
+            outer: d_out,
+        }
+    }
+}
+
+/// θ_k and its inner loss on D_k.
+struct StepState<T> {
+    pol: GaussianMlp<T>,
+    eval: InnerEval<T>,
+}
+
 struct TaskState<T> {
-    inner: InnerEval<T>,
+    steps: Vec<StepState<T>>,
     adapted: GaussianMlp<T>,
     out_fwd: Forward<T>,
     old_logp: Vec<T>,
@@ -150,10 +186,48 @@ struct TaskState<T> {
     outer_grad: Vec<T>,
 }
 
-/// The MAML-TRPO objective around the current parameters θ₀ over a meta-batch.
+/// The inner steps of `update` from θ = `pol` on a task's D_0 … D_{K−1}: θ_0 … θ_{K−1} with
+/// their inner losses, and the adapted θ_K.
+fn adapt_through<T: Float>(
+    pol: &GaussianMlp<T>,
+    update: &InnerUpdate<T>,
+    task: &MetaTask<T>,
+) -> Result<(Vec<StepState<T>>, GaussianMlp<T>), MamlError> {
+    if task.inner.len() != update.steps() {
+        return Err(MamlError::Shape {
+            what: "inner-step data sets of a task",
+            expected: update.steps(),
+            got: task.inner.len(),
+        });
+    }
+    let mut cur = pol.clone();
+    update.prepare(0, &mut cur);
+    let mut steps = Vec::with_capacity(update.steps());
+    for (k, d) in task.inner.iter().enumerate() {
+        let eval = inner_eval(&cur, d)?;
+        let next = cur.with_params(update.apply(k, &cur, &eval.grad, 1.0))?;
+        steps.push(StepState { pol: cur, eval });
+        cur = next;
+    }
+    Ok((steps, cur))
+}
+
+/// The MAML-TRPO objective around the current meta-parameters φ₀ = (θ₀, α) over a meta-batch.
+///
+/// With K inner steps θ_{k+1} = M(θ_k − α_k ⊙ g_k) + c_{k+1} ([`InnerUpdate`]), g_k = ∇L_in at
+/// θ_k on D_k and H_k its Hessian, the Jacobian of θ_K is the product of
+/// ∂θ_{k+1}/∂θ_k = M(I − diag(α_k) H_k) and ∂θ_{k+1}/∂α_k = −M diag(g_k). Products with it
+/// and its transpose cost one H·v per step:
+/// - tangent δθ_0 = M v_θ, δθ_{k+1} = M(δθ_k − α_k ⊙ H_k δθ_k − g_k ⊙ v_{α_k});
+/// - adjoint from λ_K: μ = M λ_{k+1}, ∂/∂α_k = −g_k ⊙ μ, λ_k = μ − H_k (α_k ⊙ μ); ∂/∂θ = M λ_0.
+///
+/// The meta-gradient is the adjoint of ∇L_out,i at θ_K, the meta-Fisher product the adjoint of
+/// F_i times the tangent, averaged over tasks. First order drops the H_k terms; without
+/// Meta-SGD the α-components are absent (φ = θ).
 pub struct MetaProblem<'a, T> {
     pol: &'a GaussianMlp<T>,
-    tasks: &'a [(Samples<T>, Samples<T>)],
+    update: InnerUpdate<T>,
+    tasks: &'a [MetaTask<T>],
     cfg: &'a TrpoConfig,
     states: Vec<TaskState<T>>,
 }
@@ -180,29 +254,37 @@ fn outer_surrogate<T: Float>(
     Ok((loss, w))
 }
 
-fn sub_scaled<T: Float>(a: &[T], b: &[T], s: T) -> Vec<T> {
-    a.iter().zip(b).map(|(&x, &y)| x - s * y).collect()
+/// The inner update a meta-step uses: the policy's own, else the paper's one step of constant α.
+fn update_of<T: Float>(
+    pol: &GaussianMlp<T>,
+    cfg: &TrpoConfig,
+) -> Result<InnerUpdate<T>, MamlError> {
+    match pol.inner() {
+        Some(u) => Ok(u.clone()),
+        None => InnerUpdate::constant(pol, 1, cfg.alpha, Vec::new(), AdvantageNorm::Task, false),
+    }
 }
 
 impl<'a, T: Float> MetaProblem<'a, T> {
-    /// Adapt every task at θ₀ = `pol` and evaluate its outer surrogate and gradient; π_old of
-    /// task i is π_{θ'_i(θ₀)}. `tasks[i]` = (D_i, D'_i).
+    /// Adapt every task at φ₀ (`pol` and its inner update, or the paper's one step of
+    /// `cfg.alpha`) and evaluate its outer surrogate and gradient; π_old of task i is π_{θ_K,i(φ₀)}.
     pub fn new(
         pol: &'a GaussianMlp<T>,
-        tasks: &'a [(Samples<T>, Samples<T>)],
+        tasks: &'a [MetaTask<T>],
         cfg: &'a TrpoConfig,
     ) -> Result<Self, MamlError> {
+        let update = update_of(pol, cfg)?;
         let states = tasks
             .par_iter()
-            .map(|(din, dout)| {
-                let inner = inner_eval(pol, din)?;
-                let adapted = pol.with_params(sgd_params(pol.params(), &inner.grad, cfg.alpha))?;
+            .map(|task| {
+                let (steps, adapted) = adapt_through(pol, &update, task)?;
+                let dout = &task.outer;
                 let out_fwd = adapted.forward(&dout.obs, dout.n)?;
                 let old_logp = adapted.log_prob(&out_fwd, &dout.actions)?;
                 let (outer_loss, w) = outer_surrogate(&adapted, &out_fwd, dout, &old_logp)?;
                 let (_, outer_grad, _) = adapted.weighted_nll_grad(&out_fwd, &dout.actions, &w)?;
                 Ok(TaskState {
-                    inner,
+                    steps,
                     adapted,
                     out_fwd,
                     old_logp,
@@ -213,13 +295,38 @@ impl<'a, T: Float> MetaProblem<'a, T> {
             .collect::<Result<Vec<_>, MamlError>>()?;
         Ok(Self {
             pol,
+            update,
             tasks,
             cfg,
             states,
         })
     }
 
-    /// Outer surrogate L_out(θ₀) (mean over tasks).
+    /// Number of meta-parameters: θ, and with Meta-SGD the K step-size vectors.
+    pub fn n_meta(&self) -> usize {
+        let p = self.pol.n_params();
+        if self.cfg.meta_sgd {
+            p * (1 + self.update.steps())
+        } else {
+            p
+        }
+    }
+
+    /// φ₀ = (θ₀, α₀ … α_{K−1}) (θ₀ alone without Meta-SGD).
+    pub fn params(&self) -> Vec<T> {
+        let mut phi = self.pol.params().to_vec();
+        if self.cfg.meta_sgd {
+            phi.extend(self.update.alpha_flat());
+        }
+        phi
+    }
+
+    /// The inner update at φ₀.
+    pub fn update(&self) -> &InnerUpdate<T> {
+        &self.update
+    }
+
+    /// Outer surrogate L_out(φ₀) (mean over tasks).
     pub fn loss(&self) -> f64 {
         let n = self.states.len().max(1) as f64;
         self.states
@@ -234,55 +341,122 @@ impl<'a, T: Float> MetaProblem<'a, T> {
         let n = self.states.len().max(1) as f64;
         self.states
             .iter()
-            .map(|s| s.inner.loss.to_f64())
+            .map(|s| s.steps[0].eval.loss.to_f64())
             .sum::<f64>()
             / n
     }
 
-    /// The adapted parameters θ'_i(θ₀) of every task.
+    /// The adapted parameters θ_K,i(φ₀) of every task.
     pub fn adapted(&self) -> Vec<&GaussianMlp<T>> {
         self.states.iter().map(|s| &s.adapted).collect()
     }
 
-    fn apply_i_minus_alpha_h(
-        &self,
-        s: &TaskState<T>,
-        din: &Samples<T>,
-        v: &[T],
-    ) -> Result<Vec<T>, MamlError> {
-        if self.cfg.first_order {
-            return Ok(v.to_vec());
-        }
-        let hv =
-            self.pol
-                .weighted_nll_hvp(&s.inner.fwd, &s.inner.back, &din.actions, &s.inner.w, v)?;
-        Ok(sub_scaled(v, &hv, T::from_f64(self.cfg.alpha)))
+    fn hvp(&self, st: &StepState<T>, d: &Samples<T>, v: &[T]) -> Result<Vec<T>, MamlError> {
+        st.pol
+            .weighted_nll_hvp(&st.eval.fwd, &st.eval.back, &d.actions, &st.eval.w, v)
     }
 
-    /// Meta-gradient g = (1/n) Σ_i (I − α H_i) g_i (first order: (1/n) Σ_i g_i).
+    /// Jᵀ λ for task `s`: from λ_K = `lam` back to (∂/∂θ, ∂/∂α_0 … ∂/∂α_{K−1}).
+    fn adjoint(
+        &self,
+        s: &TaskState<T>,
+        task: &MetaTask<T>,
+        lam: &[T],
+    ) -> Result<Vec<T>, MamlError> {
+        let p = self.pol.n_params();
+        let k_steps = self.update.steps();
+        let mut d_alpha = if self.cfg.meta_sgd {
+            vec![T::ZERO; k_steps * p]
+        } else {
+            Vec::new()
+        };
+        let mut lam = lam.to_vec();
+        for k in (0..k_steps).rev() {
+            self.update.mask(self.pol, &mut lam);
+            let st = &s.steps[k];
+            let a = self.update.alpha(k);
+            if self.cfg.meta_sgd {
+                for ((o, &g), &l) in d_alpha[k * p..(k + 1) * p]
+                    .iter_mut()
+                    .zip(&st.eval.grad)
+                    .zip(&lam)
+                {
+                    *o = -g * l;
+                }
+            }
+            if !self.cfg.first_order {
+                let al: Vec<T> = a.iter().zip(&lam).map(|(&a, &l)| a * l).collect();
+                let hv = self.hvp(st, &task.inner[k], &al)?;
+                for (l, h) in lam.iter_mut().zip(hv) {
+                    *l -= h;
+                }
+            }
+        }
+        self.update.mask(self.pol, &mut lam);
+        lam.extend(d_alpha);
+        Ok(lam)
+    }
+
+    /// J v for task `s`: the change δθ_K of the adapted parameters along v = (v_θ, v_α).
+    fn tangent(&self, s: &TaskState<T>, task: &MetaTask<T>, v: &[T]) -> Result<Vec<T>, MamlError> {
+        let p = self.pol.n_params();
+        let mut d = v[..p].to_vec();
+        self.update.mask(self.pol, &mut d);
+        for (k, st) in s.steps.iter().enumerate() {
+            let a = self.update.alpha(k);
+            let mut next = d.clone();
+            if !self.cfg.first_order {
+                let hv = self.hvp(st, &task.inner[k], &d)?;
+                for ((n, &a), h) in next.iter_mut().zip(a).zip(hv) {
+                    *n -= a * h;
+                }
+            }
+            if self.cfg.meta_sgd {
+                for ((n, &g), &va) in next
+                    .iter_mut()
+                    .zip(&st.eval.grad)
+                    .zip(&v[p * (1 + k)..p * (2 + k)])
+                {
+                    *n -= g * va;
+                }
+            }
+            self.update.mask(self.pol, &mut next);
+            d = next;
+        }
+        Ok(d)
+    }
+
+    /// Meta-gradient g = (1/n) Σ_i J_iᵀ ∇L_out,i (first order: the H_k terms dropped).
     pub fn gradient(&self) -> Result<Vec<T>, MamlError> {
         let parts = self
             .states
             .par_iter()
             .zip(self.tasks.par_iter())
-            .map(|(s, (din, _))| self.apply_i_minus_alpha_h(s, din, &s.outer_grad))
+            .map(|(s, task)| self.adjoint(s, task, &s.outer_grad))
             .collect::<Result<Vec<_>, MamlError>>()?;
-        Ok(mean_of(parts, self.pol.n_params()))
+        Ok(mean_of(parts, self.n_meta()))
     }
 
-    /// Meta-Fisher product F v = (1/n) Σ_i (I − αH_i) F_i (I − αH_i) v + damping·v.
+    /// Meta-Fisher product F v = (1/n) Σ_i J_iᵀ F_i J_i v + damping·v.
     pub fn fisher_vp(&self, v: &[T]) -> Result<Vec<T>, MamlError> {
+        if v.len() != self.n_meta() {
+            return Err(MamlError::Shape {
+                what: "meta-Fisher vector",
+                expected: self.n_meta(),
+                got: v.len(),
+            });
+        }
         let parts = self
             .states
             .par_iter()
             .zip(self.tasks.par_iter())
-            .map(|(s, (din, _))| {
-                let u = self.apply_i_minus_alpha_h(s, din, v)?;
+            .map(|(s, task)| {
+                let u = self.tangent(s, task, v)?;
                 let fu = s.adapted.fisher_vp(&s.out_fwd, &u)?;
-                self.apply_i_minus_alpha_h(s, din, &fu)
+                self.adjoint(s, task, &fu)
             })
             .collect::<Result<Vec<_>, MamlError>>()?;
-        let mut out = mean_of(parts, self.pol.n_params());
+        let mut out = mean_of(parts, self.n_meta());
         let d = T::from_f64(self.cfg.cg_damping);
         for (o, &x) in out.iter_mut().zip(v) {
             *o += d * x;
@@ -290,18 +464,35 @@ impl<'a, T: Float> MetaProblem<'a, T> {
         Ok(out)
     }
 
-    /// Re-adapt every task from θ = `params` on the stored D_i and Â, and return the outer
-    /// surrogate L_out(θ) and the mean KL(π_old ‖ π_{θ'_i(θ)}) on D'_i.
-    pub fn evaluate(&self, params: &[T]) -> Result<(f64, f64), MamlError> {
-        let pol = self.pol.with_params(params.to_vec())?;
+    /// The policy and inner update at meta-parameters `phi` ([`MetaProblem::params`]' layout).
+    pub fn at(&self, phi: &[T]) -> Result<(GaussianMlp<T>, InnerUpdate<T>), MamlError> {
+        if phi.len() != self.n_meta() {
+            return Err(MamlError::Shape {
+                what: "meta-parameters",
+                expected: self.n_meta(),
+                got: phi.len(),
+            });
+        }
+        let p = self.pol.n_params();
+        let pol = self.pol.with_params(phi[..p].to_vec())?;
+        let mut update = self.update.clone();
+        if self.cfg.meta_sgd {
+            update.set_alpha_flat(&phi[p..]);
+        }
+        Ok((pol, update))
+    }
+
+    /// Re-adapt every task from φ = `phi` on the stored D_k and Â, and return the outer
+    /// surrogate L_out(φ) and the mean KL(π_old ‖ π_{θ_K,i(φ)}) on D'_i.
+    pub fn evaluate(&self, phi: &[T]) -> Result<(f64, f64), MamlError> {
+        let (pol, update) = self.at(phi)?;
         let parts = self
             .states
             .par_iter()
             .zip(self.tasks.par_iter())
-            .map(|(s, (din, dout))| {
-                let inner = inner_eval(&pol, din)?;
-                let adapted =
-                    pol.with_params(sgd_params(pol.params(), &inner.grad, self.cfg.alpha))?;
+            .map(|(s, task)| {
+                let (_, adapted) = adapt_through(&pol, &update, task)?;
+                let dout = &task.outer;
                 let fwd = adapted.forward(&dout.obs, dout.n)?;
                 let (loss, _) = outer_surrogate(&adapted, &fwd, dout, &s.old_logp)?;
                 let kl = mean_kl(&s.out_fwd.mu, &s.out_fwd.log_std, &fwd);
@@ -370,9 +561,12 @@ fn norm<T: Float>(v: &[T]) -> f64 {
 /// One MAML-TRPO outer step on `pol`, in place; the parameters change only when a line-search
 /// trial is accepted (finite, improves L_out, KL ≤ δ). Every non-finite or non-positive-curvature
 /// case rejects the step and says so in the report; the policy is then unchanged.
+///
+/// With Meta-SGD the step is taken in φ = (θ, α) and the policy's inner update gets the new
+/// step sizes (a policy without one gets the paper's one step of `cfg.alpha` to start from).
 pub fn trpo_step<T: Float>(
     pol: &mut GaussianMlp<T>,
-    tasks: &[(Samples<T>, Samples<T>)],
+    tasks: &[MetaTask<T>],
     cfg: &TrpoConfig,
 ) -> Result<StepReport, MamlError> {
     cfg.validate()?;
@@ -430,7 +624,7 @@ pub fn trpo_step<T: Float>(
             }
             let scale = (2.0 * cfg.max_kl / shs).sqrt();
             report.step_scale = scale;
-            let theta = pol.params();
+            let theta = prob.params();
             let mut frac = 1.0;
             for trial in 0..cfg.ls_steps {
                 report.ls_steps = trial + 1;
@@ -456,8 +650,19 @@ pub fn trpo_step<T: Float>(
         })();
         step?
     };
-    if let Some(p) = new_params {
-        pol.params_mut().copy_from_slice(&p);
+    if let Some(phi) = new_params {
+        let n = pol.n_params();
+        pol.params_mut().copy_from_slice(&phi[..n]);
+        if cfg.meta_sgd {
+            match pol.inner_mut() {
+                Some(u) => u.set_alpha_flat(&phi[n..]),
+                None => {
+                    let mut u = update_of(pol, cfg)?;
+                    u.set_alpha_flat(&phi[n..]);
+                    pol.set_inner(Some(u))?;
+                }
+            }
+        }
     }
     Ok(report)
 }

@@ -20,11 +20,13 @@
 //! - [`GaussianMlp::fisher_vp`]: F·v = Jᵀ M J v of the mean KL (R-forward, output error R μ/σ²,
 //!   plain backprop, mean over samples, plus 2 v_ℓ for the log-std).
 
+use crate::inner::InnerUpdate;
 use crate::MamlError;
 use pcm_num::{gemm, Float, Par, View, ViewMut};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 /// Lower clamp of the log-std: σ ≥ 10⁻⁶.
 pub const MIN_LOG_STD: f64 = -13.815_510_557_964_274;
@@ -103,6 +105,7 @@ pub struct GaussianMlp<T> {
     layers: Vec<Layer>,
     log_std: usize,
     params: Vec<T>,
+    inner: Option<Arc<InnerUpdate<T>>>,
 }
 
 /// Activations of one batched forward pass, kept for the backward and R passes.
@@ -179,6 +182,7 @@ impl<T: Float> GaussianMlp<T> {
             layers,
             log_std: off,
             params,
+            inner: None,
         })
     }
 
@@ -239,7 +243,43 @@ impl<T: Float> GaussianMlp<T> {
             layers: self.layers.clone(),
             log_std: self.log_std,
             params,
+            inner: self.inner.clone(),
         })
+    }
+
+    /// The inner update meta-training learned with this policy (a meta-policy; `None` for a
+    /// random or an adapted one): adaptation applies it as its first updates.
+    pub fn inner(&self) -> Option<&InnerUpdate<T>> {
+        self.inner.as_deref()
+    }
+
+    /// The inner update, mutable (the outer step changes its learned step sizes).
+    pub fn inner_mut(&mut self) -> Option<&mut InnerUpdate<T>> {
+        self.inner.as_mut().map(Arc::make_mut)
+    }
+
+    /// Attach (or with `None` remove) the inner update; its step sizes must match the
+    /// parameter count.
+    pub fn set_inner(&mut self, inner: Option<InnerUpdate<T>>) -> Result<(), MamlError> {
+        if let Some(i) = &inner {
+            if let Some(a) = (0..i.steps())
+                .map(|k| i.alpha(k).len())
+                .find(|&l| l != self.n_params())
+            {
+                return Err(MamlError::Shape {
+                    what: "inner-update step sizes",
+                    expected: self.n_params(),
+                    got: a,
+                });
+            }
+        }
+        self.inner = inner.map(Arc::new);
+        Ok(())
+    }
+
+    /// Remove and return the inner update.
+    pub fn take_inner(&mut self) -> Option<InnerUpdate<T>> {
+        self.inner.take().map(|a| Arc::unwrap_or_clone(a))
     }
 
     /// Offset of the log-std block in the flat vector (it runs to the end).

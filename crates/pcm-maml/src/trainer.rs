@@ -7,7 +7,8 @@
 //! exactly as the uninterrupted run — whatever the number of threads.
 
 use crate::checkpoint::{self, PolicyMeta};
-use crate::meta::{inner_eval, sgd_params, trpo_step, Samples, StepReport, TrpoConfig};
+use crate::inner::InnerUpdate;
+use crate::meta::{inner_eval, trpo_step, MetaTask, Samples, StepReport, TrpoConfig};
 use crate::policy::{Arch, GaussianMlp};
 use crate::returns::{check_discount, AdvantageNorm};
 use crate::rollout::{derive_seed, rollout, ActionMode, Rollout};
@@ -52,6 +53,16 @@ pub struct MamlConfig {
     pub ls_ratio: f64,
     /// First-order MAML (drop the (I − αH) factors).
     pub first_order: bool,
+    /// Inner steps K of the meta-objective (the paper: 1). Adaptation from the meta-policy
+    /// takes the same K steps first ([`crate::InnerUpdate`]).
+    pub inner_steps: usize,
+    /// Meta-SGD: learn a step size per parameter and inner step in the outer loop (else every
+    /// step is `alpha`).
+    pub meta_sgd: bool,
+    /// Log-std ℓ₀ … ℓ_K of the policy that samples the data of inner step k (K + 1 values; the
+    /// last one samples the post-adaptation data), as adaptation's exploration schedule sets it;
+    /// empty: the policy's own log-std, adapted by the inner steps (the paper).
+    pub inner_log_std: Vec<f64>,
     /// Hidden layer widths of the policy.
     pub hidden: Vec<usize>,
     /// Initial log-std ℓ of the random initialisation.
@@ -84,6 +95,9 @@ impl Default for MamlConfig {
             ls_steps: 15,
             ls_ratio: 0.8,
             first_order: false,
+            inner_steps: 1,
+            meta_sgd: false,
+            inner_log_std: Vec::new(),
             hidden: vec![256, 256],
             init_log_std: 0.0,
             checkpoint_every: 10,
@@ -106,7 +120,24 @@ impl MamlConfig {
             ls_steps: self.ls_steps,
             ls_ratio: self.ls_ratio,
             first_order: self.first_order,
+            meta_sgd: self.meta_sgd,
         }
+    }
+
+    /// The inner update of a fresh run for `pol`: `inner_steps` steps of the constant `alpha`
+    /// with the `inner_log_std` schedule (the start of Meta-SGD when `meta_sgd`).
+    pub fn inner_update<T: pcm_num::Float>(
+        &self,
+        pol: &GaussianMlp<T>,
+    ) -> Result<InnerUpdate<T>, MamlError> {
+        InnerUpdate::constant(
+            pol,
+            self.inner_steps,
+            self.alpha,
+            self.inner_log_std.clone(),
+            self.advantage_norm,
+            self.meta_sgd,
+        )
     }
 
     /// The policy architecture for this environment.
@@ -128,6 +159,19 @@ impl MamlConfig {
         }
         if self.trajectories < 2 {
             return bad("trajectories", self.trajectories.to_string(), "≥ 2");
+        }
+        if self.inner_steps == 0 {
+            return bad("inner_steps", "0".into(), "≥ 1");
+        }
+        if !self.inner_log_std.is_empty() && self.inner_log_std.len() != self.inner_steps + 1 {
+            return bad(
+                "inner_log_std",
+                format!("{:?}", self.inner_log_std),
+                &format!("none or inner_steps + 1 = {} values", self.inner_steps + 1),
+            );
+        }
+        if let Some(l) = self.inner_log_std.iter().find(|l| !l.is_finite()) {
+            return bad("inner_log_std", l.to_string(), "finite values");
         }
         check_discount(self.gamma, self.gae_lambda)?;
         if !self.init_log_std.is_finite() {
@@ -232,11 +276,30 @@ impl<B: BatchDynamics> Trainer<B> {
     pub fn with_policy(
         cfg: MamlConfig,
         twin: TwinConfig,
-        pol: GaussianMlp<f32>,
+        mut pol: GaussianMlp<f32>,
         iteration: usize,
         mut make: impl FnMut(usize) -> Result<B, MamlError>,
     ) -> Result<Self, MamlError> {
         cfg.validate()?;
+        match pol.inner() {
+            None => {
+                let u = cfg.inner_update(&pol)?;
+                pol.set_inner(Some(u))?;
+            }
+            Some(u) => {
+                let m = u.meta();
+                if m.steps != cfg.inner_steps
+                    || m.log_std != cfg.inner_log_std
+                    || m.learned_alpha != cfg.meta_sgd
+                {
+                    return Err(MamlError::Config(format!(
+                        "the policy's inner update {m:?} does not match the configuration's \
+                         (inner_steps {}, inner_log_std {:?}, meta_sgd {})",
+                        cfg.inner_steps, cfg.inner_log_std, cfg.meta_sgd
+                    )));
+                }
+            }
+        }
         if pol.arch() != &cfg.arch() {
             return Err(MamlError::Config(format!(
                 "policy architecture {:?} does not match the configuration's {:?}",
@@ -343,14 +406,18 @@ impl<B: BatchDynamics> Trainer<B> {
         let it = self.iteration;
         let cfg = &self.cfg;
         let seed = cfg.seed;
-        let (gamma, lambda, alpha) = (cfg.gamma, cfg.gae_lambda, cfg.alpha);
+        let (gamma, lambda) = (cfg.gamma, cfg.gae_lambda);
         let norm = cfg.advantage_norm;
 
         // 1. A meta-batch of targets from p(T).
         let tasks = self.sample_tasks(it)?;
 
-        // 2. Per task, in parallel: D_i with θ, the inner step θ'_i = θ − α∇L_in, D'_i with θ'_i.
+        // 2. Per task, in parallel: D_0 with θ_0, the inner step to θ_1, D_1 with θ_1, … and the
+        //    post-adaptation D' with θ_K (the inner update of `crate::inner`).
         let pol = &self.pol;
+        let update = pol
+            .inner()
+            .ok_or_else(|| MamlError::Config("the meta-policy has no inner update".into()))?;
         let per_task = self
             .envs
             .par_iter_mut()
@@ -360,28 +427,36 @@ impl<B: BatchDynamics> Trainer<B> {
                 let (i, it) = (i as u64, it as u64);
                 env.set_tasks(&vec![*task; env.len()])
                     .map_err(MamlError::Env)?;
-                let pre = rollout(
-                    env,
-                    pol,
-                    derive_seed(seed, &[it, i, 0]),
-                    ActionMode::Sample(derive_seed(seed, &[it, i, 1])),
-                )?;
-                let d_in: Samples<f32> = pre.to_samples(gamma, lambda, norm)?;
-                let inner = inner_eval(pol, &d_in)?;
-                let adapted = pol.with_params(sgd_params(pol.params(), &inner.grad, alpha))?;
-                let post = rollout(
-                    env,
-                    &adapted,
-                    derive_seed(seed, &[it, i, 2]),
-                    ActionMode::Sample(derive_seed(seed, &[it, i, 3])),
-                )?;
-                let d_out: Samples<f32> = post.to_samples(gamma, lambda, norm)?;
+                let mut phase = |pol: &GaussianMlp<f32>, k: u64| {
+                    rollout(
+                        env,
+                        pol,
+                        derive_seed(seed, &[it, i, 2 * k]),
+                        ActionMode::Sample(derive_seed(seed, &[it, i, 2 * k + 1])),
+                    )
+                };
+                let mut cur = pol.clone();
+                update.prepare(0, &mut cur);
+                let mut inner = Vec::with_capacity(update.steps());
+                let mut pre_stats = [0.0; 2];
+                for k in 0..update.steps() {
+                    let r = phase(&cur, k as u64)?;
+                    if k == 0 {
+                        pre_stats = [r.mean_return(), mean_distance(&r)];
+                    }
+                    let d: Samples<f32> = r.to_samples(gamma, lambda, update.advantage_norm())?;
+                    let ev = inner_eval(&cur, &d)?;
+                    cur = cur.with_params(update.apply(k, &cur, &ev.grad, 1.0))?;
+                    inner.push(d);
+                }
+                let post = phase(&cur, update.steps() as u64)?;
+                let outer: Samples<f32> = post.to_samples(gamma, lambda, norm)?;
                 Ok((
-                    (d_in, d_out),
+                    MetaTask { inner, outer },
                     [
-                        pre.mean_return(),
+                        pre_stats[0],
                         post.mean_return(),
-                        mean_distance(&pre),
+                        pre_stats[1],
                         mean_distance(&post),
                     ],
                 ))

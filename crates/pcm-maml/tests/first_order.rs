@@ -8,7 +8,7 @@
 //!
 //! Also: the flag reaches the meta-Fisher product, the TRPO step and the trainer's config.
 
-use pcm_maml::meta::{inner_eval, sgd_params, MetaProblem, Samples, TrpoConfig};
+use pcm_maml::meta::{inner_eval, sgd_params, MetaProblem, MetaTask, Samples, TrpoConfig};
 use pcm_maml::{trpo_step, Arch, GaussianMlp, MamlConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -46,6 +46,11 @@ fn samples(pol: &GaussianMlp<f64>, n: usize, seed: u64) -> Samples<f64> {
         actions,
         adv,
     }
+}
+
+/// The pairs as one-inner-step tasks.
+fn meta_tasks(data: &[(Samples<f64>, Samples<f64>)]) -> Vec<MetaTask<f64>> {
+    data.iter().cloned().map(Into::into).collect()
 }
 
 fn meta_batch(
@@ -110,8 +115,9 @@ fn check(arch: Arch, n: usize, n_tasks: u64, seed: u64) -> f64 {
         ..TrpoConfig::default()
     };
     assert!(!so_cfg.first_order, "second order must be the default");
-    let so = MetaProblem::new(&pol, &data, &so_cfg).unwrap();
-    let fo = MetaProblem::new(&pol, &data, &fo_cfg).unwrap();
+    let tasks = meta_tasks(&data);
+    let so = MetaProblem::new(&pol, &tasks, &so_cfg).unwrap();
+    let fo = MetaProblem::new(&pol, &tasks, &fo_cfg).unwrap();
     let g_so = so.gradient().unwrap();
     let g_fo = fo.gradient().unwrap();
 
@@ -193,8 +199,9 @@ fn first_order_drops_the_factors_from_the_meta_fisher_product_too() {
         first_order: true,
         ..so_cfg.clone()
     };
-    let so = MetaProblem::new(&pol, &data, &so_cfg).unwrap();
-    let fo = MetaProblem::new(&pol, &data, &fo_cfg).unwrap();
+    let tasks = meta_tasks(&data);
+    let so = MetaProblem::new(&pol, &tasks, &so_cfg).unwrap();
+    let fo = MetaProblem::new(&pol, &tasks, &fo_cfg).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(6);
     let v: Vec<f64> = (0..pol.n_params())
         .map(|_| rng.gen_range(-1.0..1.0))
@@ -254,7 +261,7 @@ fn the_flag_reaches_the_trpo_step_and_the_trainer_config() {
             first_order,
             ..TrpoConfig::default()
         };
-        let rep = trpo_step(&mut pol, &data, &cfg).unwrap();
+        let rep = trpo_step(&mut pol, &meta_tasks(&data), &cfg).unwrap();
         assert!(rep.accepted, "first_order {first_order}: {rep:?}");
         let delta: Vec<f64> = pol
             .params()

@@ -18,7 +18,7 @@
 //! tests run [`SEEDS`]; AVX-512 x86-64 machine) times a margin, both stated next to it. Each test also requires
 //! the error to be above 10⁻⁹, so that it fails if the "f32" side silently computed in f64.
 
-use pcm_maml::meta::{inner_eval, MetaProblem, Samples, TrpoConfig};
+use pcm_maml::meta::{inner_eval, MetaProblem, MetaTask, Samples, TrpoConfig};
 use pcm_maml::{Arch, GaussianMlp};
 use pcm_num::{kernel_path, with_kernel_path, KernelPath};
 use rand::{Rng, SeedableRng};
@@ -261,9 +261,9 @@ fn f32_gradient_hvp_and_fvp_match_f64_on_a_small_network() {
 }
 
 /// A meta-batch of `n_tasks` (D_i, D'_i) pairs.
-fn meta_batch(pol: &GaussianMlp<f64>, n: usize, n_tasks: u64) -> Vec<(Samples<f64>, Samples<f64>)> {
+fn meta_batch(pol: &GaussianMlp<f64>, n: usize, n_tasks: u64) -> Vec<MetaTask<f64>> {
     (0..n_tasks)
-        .map(|i| (samples(pol, n, 300 + i), samples(pol, n, 400 + i)))
+        .map(|i| (samples(pol, n, 300 + i), samples(pol, n, 400 + i)).into())
         .collect()
 }
 
@@ -293,9 +293,9 @@ fn meta_errors(arch: Arch, n: usize, n_tasks: u64, path: KernelPath) -> [f64; 2]
                     cast_pol(&pol),
                     v.iter().map(|&x| x as f32).collect::<Vec<_>>(),
                 );
-                let data32: Vec<_> = data
+                let data32: Vec<MetaTask<f32>> = data
                     .iter()
-                    .map(|(a, b)| (cast_samples(a), cast_samples(b)))
+                    .map(|t| (cast_samples(&t.inner[0]), cast_samples(&t.outer)).into())
                     .collect();
                 let cfg = TrpoConfig::default();
                 let p64 = MetaProblem::new(&pol, &data, &cfg).unwrap();
