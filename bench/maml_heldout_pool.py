@@ -14,6 +14,7 @@ import sys
 
 LINE = re.compile(
     r"held-out (maml|random)\s+\d+ .*to3mm (?:Some\((\d+)\)|None) final ([\d.]+) twin ([\d.]+)"
+    r"(?: at10 ([\d.]+|NaN))?"
 )
 
 
@@ -25,6 +26,7 @@ def pct(values: list[float], q: float) -> float:
 def main(paths: list[str]) -> None:
     to3: dict[str, list[float]] = {"maml": [], "random": []}
     twin: dict[str, list[float]] = {"maml": [], "random": []}
+    at10: dict[str, list[float]] = {"maml": [], "random": []}
     for path in paths:
         with open(path, encoding="utf-8") as f:
             for line in f:
@@ -32,16 +34,28 @@ def main(paths: list[str]) -> None:
                 if m:
                     to3[m.group(1)].append(float(m.group(2)) if m.group(2) else math.inf)
                     twin[m.group(1)].append(float(m.group(4)))
+                    if m.group(5):
+                        at10[m.group(1)].append(float(m.group(5)))
     for init in ("maml", "random"):
         v = to3[init]
         if not v:
             continue
         reached = sum(math.isfinite(x) for x in v)
-        print(
-            f"{init}: {len(v)} tasks, reached 3 mm {reached}; updates to 3 mm median "
-            f"{statistics.median(v)} p90 {pct(v, 0.9)}; on the twin median "
-            f"{statistics.median(twin[init]):.2f} p90 {pct(twin[init], 0.9):.2f} mm"
+        within = {n: sum(x <= n for x in v) for n in (10, 20, 100)}
+        e10 = (
+            f"; max abs error after 10 updates median {statistics.median(at10[init]):.2f} mm"
+            if at10[init]
+            else ""
         )
+        print(
+            f"{init}: {len(v)} tasks, reached 3 mm {reached} (within 10 / 20 / 100 updates: "
+            f"{within[10]} / {within[20]} / {within[100]} = {100 * within[100] / len(v):.0f} %); "
+            f"updates to 3 mm median {statistics.median(v)} p90 {pct(v, 0.9)}{e10}; on the twin "
+            f"median {statistics.median(twin[init]):.2f} p90 {pct(twin[init], 0.9):.2f} mm"
+        )
+    if to3["maml"] and to3["random"]:
+        m, r = statistics.median(to3["maml"]), statistics.median(to3["random"])
+        print(f"ratio of medians random / maml: {r / m:.2f}" if math.isfinite(m) else "")
 
 
 if __name__ == "__main__":

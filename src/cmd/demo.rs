@@ -85,7 +85,7 @@ struct Preset {
 
 fn preset(name: &str, seed: u64) -> anyhow::Result<Preset> {
     match name {
-        // The full pipeline at the defaults except meta-training length: ≈ 3 min on 2 cores.
+        // The full pipeline at the defaults.
         "quick" => Ok(Preset {
             babble_samples: 21_000,
             surrogate_epochs: 30,
@@ -97,13 +97,13 @@ fn preset(name: &str, seed: u64) -> anyhow::Result<Preset> {
             updates: 100,
             held_out: 8,
         }),
-        // The defaults throughout (300 meta-iterations) and the paper's longer adaptation.
+        // The paper's meta-training (one inner step, 300 iterations) and its longer adaptation.
         "paper" => Ok(Preset {
             babble_samples: 21_000,
             surrogate_epochs: 30,
             meta: MamlConfig {
                 seed,
-                ..MamlConfig::default()
+                ..MamlConfig::paper()
             },
             updates: 200,
             held_out: 20,

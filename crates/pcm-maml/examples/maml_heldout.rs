@@ -138,11 +138,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     .map(|r| format!("{:.1}", r.max_abs_error_mm))
                     .collect();
                 println!(
-                    "{set} {init} {i:2} {:?}: to3mm {:?} final {:.2} twin {:.2} | {}",
+                    "{set} {init} {i:2} {:?}: to3mm {:?} final {:.2} twin {:.2} at10 {:.2} | {}",
                     task.target.map(|v| v.round()),
                     o.to3,
                     o.last,
                     o.twin,
+                    o.at10,
                     trace.join(" ")
                 );
                 out.push(o);

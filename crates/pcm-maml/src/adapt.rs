@@ -2,11 +2,13 @@
 //! (the meta-policy, or a random one as the baseline) with the same settings for both.
 //!
 //! Each update samples `trajectories` episodes with the current policy, fits the linear baseline,
-//! forms normalised advantages and takes one step on L_in = −(1/N) Σ Â log π: the first
-//! `sgd_first` updates (default none) are the meta-training inner step θ ← θ − α ∇L_in, the rest
-//! use the configured optimiser (Adam, as in the paper, or SGD). After every update the
-//! mean-action policy is evaluated on one episode: its final error x_H − x* is the SPEC §8
-//! metric.
+//! forms normalised advantages and takes one step on L_in = −(1/N) Σ Â log π. From a
+//! meta-policy the first K updates are its learned inner update ([`crate::InnerUpdate`]: the
+//! steps meta-training optimised, with their step sizes, normalisation and log-std), so the
+//! procedure that is measured is the one that was meta-trained; the rest use the configured
+//! optimiser (Adam, as in the paper, or SGD), as do all updates from a random initialisation.
+//! After every update the mean-action policy is evaluated on one episode: its final error
+//! x_H − x* is the SPEC §8 metric.
 //!
 //! Defaults beyond the paper (which gives only "Adam, 20 trajectories"), chosen by the held-out
 //! experiment of bench/results/maml.md: advantages normalised per time step, and an exploration

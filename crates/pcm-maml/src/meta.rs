@@ -98,6 +98,11 @@ pub struct TrpoConfig {
     /// Meta-SGD: learn the per-parameter step sizes α_k of the policy's inner update in the
     /// outer step, beside θ (they are then part of the meta-parameters φ = (θ, α)).
     pub meta_sgd: bool,
+    /// Take the meta-Fisher product through the first-order Jacobian (the H_k terms dropped)
+    /// while the meta-gradient keeps them: the trust region's metric is then approximate (the
+    /// line search still checks the true KL), and each CG iteration costs one F·v instead of
+    /// 2K H·v + F·v.
+    pub first_order_fisher: bool,
 }
 
 impl Default for TrpoConfig {
@@ -111,6 +116,7 @@ impl Default for TrpoConfig {
             ls_ratio: 0.8,
             first_order: false,
             meta_sgd: false,
+            first_order_fisher: false,
         }
     }
 }
@@ -356,12 +362,14 @@ impl<'a, T: Float> MetaProblem<'a, T> {
             .weighted_nll_hvp(&st.eval.fwd, &st.eval.back, &d.actions, &st.eval.w, v)
     }
 
-    /// Jᵀ λ for task `s`: from λ_K = `lam` back to (∂/∂θ, ∂/∂α_0 … ∂/∂α_{K−1}).
+    /// Jᵀ λ for task `s`: from λ_K = `lam` back to (∂/∂θ, ∂/∂α_0 … ∂/∂α_{K−1}) (without the
+    /// H_k terms unless `second_order`).
     fn adjoint(
         &self,
         s: &TaskState<T>,
         task: &MetaTask<T>,
         lam: &[T],
+        second_order: bool,
     ) -> Result<Vec<T>, MamlError> {
         let p = self.pol.n_params();
         let k_steps = self.update.steps();
@@ -384,7 +392,7 @@ impl<'a, T: Float> MetaProblem<'a, T> {
                     *o = -g * l;
                 }
             }
-            if !self.cfg.first_order {
+            if second_order {
                 let al: Vec<T> = a.iter().zip(&lam).map(|(&a, &l)| a * l).collect();
                 let hv = self.hvp(st, &task.inner[k], &al)?;
                 for (l, h) in lam.iter_mut().zip(hv) {
@@ -397,15 +405,22 @@ impl<'a, T: Float> MetaProblem<'a, T> {
         Ok(lam)
     }
 
-    /// J v for task `s`: the change δθ_K of the adapted parameters along v = (v_θ, v_α).
-    fn tangent(&self, s: &TaskState<T>, task: &MetaTask<T>, v: &[T]) -> Result<Vec<T>, MamlError> {
+    /// J v for task `s`: the change δθ_K of the adapted parameters along v = (v_θ, v_α)
+    /// (without the H_k terms unless `second_order`).
+    fn tangent(
+        &self,
+        s: &TaskState<T>,
+        task: &MetaTask<T>,
+        v: &[T],
+        second_order: bool,
+    ) -> Result<Vec<T>, MamlError> {
         let p = self.pol.n_params();
         let mut d = v[..p].to_vec();
         self.update.mask(self.pol, &mut d);
         for (k, st) in s.steps.iter().enumerate() {
             let a = self.update.alpha(k);
             let mut next = d.clone();
-            if !self.cfg.first_order {
+            if second_order {
                 let hv = self.hvp(st, &task.inner[k], &d)?;
                 for ((n, &a), h) in next.iter_mut().zip(a).zip(hv) {
                     *n -= a * h;
@@ -432,12 +447,13 @@ impl<'a, T: Float> MetaProblem<'a, T> {
             .states
             .par_iter()
             .zip(self.tasks.par_iter())
-            .map(|(s, task)| self.adjoint(s, task, &s.outer_grad))
+            .map(|(s, task)| self.adjoint(s, task, &s.outer_grad, !self.cfg.first_order))
             .collect::<Result<Vec<_>, MamlError>>()?;
         Ok(mean_of(parts, self.n_meta()))
     }
 
-    /// Meta-Fisher product F v = (1/n) Σ_i J_iᵀ F_i J_i v + damping·v.
+    /// Meta-Fisher product F v = (1/n) Σ_i J_iᵀ F_i J_i v + damping·v (J_i first order with
+    /// [`TrpoConfig::first_order_fisher`]).
     pub fn fisher_vp(&self, v: &[T]) -> Result<Vec<T>, MamlError> {
         if v.len() != self.n_meta() {
             return Err(MamlError::Shape {
@@ -451,9 +467,10 @@ impl<'a, T: Float> MetaProblem<'a, T> {
             .par_iter()
             .zip(self.tasks.par_iter())
             .map(|(s, task)| {
-                let u = self.tangent(s, task, v)?;
+                let so = !(self.cfg.first_order || self.cfg.first_order_fisher);
+                let u = self.tangent(s, task, v, so)?;
                 let fu = s.adapted.fisher_vp(&s.out_fwd, &u)?;
-                self.adjoint(s, task, &fu)
+                self.adjoint(s, task, &fu, so)
             })
             .collect::<Result<Vec<_>, MamlError>>()?;
         let mut out = mean_of(parts, self.n_meta());

@@ -21,13 +21,13 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Instant;
 
-/// Meta-training configuration (TOML: unknown keys rejected, missing ones take the SPEC §7
-/// defaults). `[env]` and `[tasks]` are the environment and the task distribution.
+/// Meta-training configuration (TOML: unknown keys rejected, missing ones take the defaults:
+/// [`MamlConfig::default`], which differs from the paper's SPEC §7 [`MamlConfig::paper`] in the
+/// inner update). `[env]` and `[tasks]` are the environment and the task distribution.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MamlConfig {
-    /// Meta-iterations in total (default 300: ≈ 4 min on 2 cores, enough for the held-out
-    /// result of bench/results/maml.md).
+    /// Meta-iterations in total (default 100; the paper's configuration 300).
     pub iterations: usize,
     /// Tasks per meta-batch n.
     pub meta_batch: usize,
@@ -59,6 +59,9 @@ pub struct MamlConfig {
     /// Meta-SGD: learn a step size per parameter and inner step in the outer loop (else every
     /// step is `alpha`).
     pub meta_sgd: bool,
+    /// The trust region's meta-Fisher through the first-order Jacobian, the meta-gradient
+    /// second order ([`TrpoConfig::first_order_fisher`]): CG costs one F·v per iteration.
+    pub first_order_fisher: bool,
     /// Log-std ℓ₀ … ℓ_K of the policy that samples the data of inner step k (K + 1 values; the
     /// last one samples the post-adaptation data), as adaptation's exploration schedule sets it;
     /// empty: the policy's own log-std, adapted by the inner steps (the paper).
@@ -80,7 +83,28 @@ pub struct MamlConfig {
 }
 
 impl Default for MamlConfig {
+    /// The meta-training that optimises the adaptation that is used (issue "Adaptation in ≤ 10
+    /// updates", bench/results/maml-adapt.md): three inner steps with per-parameter step sizes
+    /// learned by Meta-SGD (from α = 0.03), the exploration noise of adaptation's first updates
+    /// (ℓ = −1.5, −1.6, −1.7, −1.8) and its per-step advantage normalisation, 100 iterations.
+    /// [`MamlConfig::paper`] is the paper's.
     fn default() -> Self {
+        Self {
+            iterations: 100,
+            inner_steps: 3,
+            meta_sgd: true,
+            alpha: 0.03,
+            inner_log_std: vec![-1.5, -1.6, -1.7, -1.8],
+            advantage_norm: AdvantageNorm::PerStep,
+            ..Self::paper()
+        }
+    }
+}
+
+impl MamlConfig {
+    /// The paper's MAML (SPEC §7): one inner SGD step of α = 0.1 at the policy's own log-std,
+    /// advantages normalised per task, 300 iterations.
+    pub fn paper() -> Self {
         Self {
             iterations: 300,
             meta_batch: 20,
@@ -97,6 +121,7 @@ impl Default for MamlConfig {
             first_order: false,
             inner_steps: 1,
             meta_sgd: false,
+            first_order_fisher: false,
             inner_log_std: Vec::new(),
             hidden: vec![256, 256],
             init_log_std: 0.0,
@@ -107,9 +132,6 @@ impl Default for MamlConfig {
             tasks: TaskDistribution::default(),
         }
     }
-}
-
-impl MamlConfig {
     /// The TRPO settings.
     pub fn trpo(&self) -> TrpoConfig {
         TrpoConfig {
@@ -121,6 +143,7 @@ impl MamlConfig {
             ls_ratio: self.ls_ratio,
             first_order: self.first_order,
             meta_sgd: self.meta_sgd,
+            first_order_fisher: self.first_order_fisher,
         }
     }
 

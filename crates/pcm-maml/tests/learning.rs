@@ -7,6 +7,14 @@ use pcm_twin::{Twin, TwinConfig};
 
 #[test]
 fn meta_training_improves_post_adaptation_reaching_on_the_twin() {
+    // The paper's one inner step, and the default three Meta-SGD steps.
+    for base in [MamlConfig::paper(), MamlConfig::default()] {
+        meta_training_improves(base);
+    }
+}
+
+fn meta_training_improves(base: MamlConfig) {
+    let k = base.inner_steps;
     let cfg = MamlConfig {
         iterations: 8,
         meta_batch: 6,
@@ -22,7 +30,7 @@ fn meta_training_improves_post_adaptation_reaching_on_the_twin() {
             z_mm: [700.0, 780.0],
             ..Default::default()
         },
-        ..MamlConfig::default()
+        ..base
     };
     let make =
         |n: usize| -> Result<ParBatch<Twin>, MamlError> { Ok(ParBatch::new(Twin::default(), n)) };
@@ -31,7 +39,7 @@ fn meta_training_improves_post_adaptation_reaching_on_the_twin() {
     while !tr.done() {
         let m = tr.iterate().unwrap();
         eprintln!(
-            "it {} pre {:.3} post {:.3} dist {:.1} -> {:.1} accepted {} kl {:.4}",
+            "K = {k}: it {} pre {:.3} post {:.3} dist {:.1} -> {:.1} accepted {} kl {:.4}",
             m.iteration,
             m.pre_return,
             m.post_return,
@@ -44,20 +52,23 @@ fn meta_training_improves_post_adaptation_reaching_on_the_twin() {
         log.push(m);
     }
     let accepted = log.iter().filter(|m| m.step.accepted).count();
-    assert!(accepted >= 6, "only {accepted} of 8 outer steps accepted");
+    assert!(
+        accepted >= 6,
+        "K = {k}: only {accepted} of 8 outer steps accepted"
+    );
     // The inner REINFORCE step improves the return on (almost) every iteration.
     let gain: f64 = log
         .iter()
         .map(|m| m.post_return - m.pre_return)
         .sum::<f64>()
         / log.len() as f64;
-    assert!(gain > 2.0, "mean inner-step gain {gain:.3}");
+    assert!(gain > 2.0, "K = {k}: mean inner-step gain {gain:.3}");
     // The post-adaptation distance of the last iterations beats the first ones'.
     let first = (log[0].post_distance_mm + log[1].post_distance_mm) / 2.0;
     let last = (log[6].post_distance_mm + log[7].post_distance_mm) / 2.0;
     assert!(
         last < first - 15.0,
-        "post-adaptation distance {first:.1} -> {last:.1} mm"
+        "K = {k}: post-adaptation distance {first:.1} -> {last:.1} mm"
     );
 }
 

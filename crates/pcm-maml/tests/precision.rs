@@ -10,7 +10,8 @@
 //! - the Hessian-vector product H·v of the inner loss ([`GaussianMlp::weighted_nll_hvp`]),
 //! - the Fisher-vector product F·v ([`GaussianMlp::fisher_vp`]),
 //! - the meta-gradient (1/n) Σ (I − αH_i) g_i and the meta-Fisher product
-//!   ([`MetaProblem::gradient`], [`MetaProblem::fisher_vp`]),
+//!   ([`MetaProblem::gradient`], [`MetaProblem::fisher_vp`]), also through K = 3 inner steps
+//!   with Meta-SGD step sizes and a scheduled log-std,
 //!
 //! on the paper's 6 → 256 → 256 → 6 at N = 200 (also saturated, with small σ), on a small
 //! network, under the default kernels and under the portable fallback kernels
@@ -19,7 +20,7 @@
 //! the error to be above 10⁻⁹, so that it fails if the "f32" side silently computed in f64.
 
 use pcm_maml::meta::{inner_eval, MetaProblem, MetaTask, Samples, TrpoConfig};
-use pcm_maml::{Arch, GaussianMlp};
+use pcm_maml::{AdvantageNorm, Arch, GaussianMlp, InnerUpdate};
 use pcm_num::{kernel_path, with_kernel_path, KernelPath};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -30,6 +31,11 @@ const SEEDS: [u64; 8] = [1, 2, 3, 4, 5, 6, 7, 8];
 /// Bounds on the relative errors of (∇L_in, H·v, F·v) for 6 → 256 → 256 → 6 at N = 200
 /// (measured worst 5.8e-7, 5.7e-7, 2.4e-7; see the test).
 const PAPER_BOUNDS: [f64; 3] = [6e-6, 6e-6, 3e-6];
+/// Bounds on the relative errors of the K = 3 Meta-SGD meta-gradient and meta-Fisher product
+/// on 3 → 5 → 4 → 2 (measured worst 6.5e-7, 1.3e-6).
+const MULTI_STEP_SMALL_BOUNDS: [f64; 2] = [7e-6, 1.3e-5];
+/// The same on 6 → 256 → 256 → 6 (measured worst 8.7e-7, 1.1e-6).
+const MULTI_STEP_PAPER_BOUNDS: [f64; 2] = [9e-6, 1.2e-5];
 
 /// Rounds to the nearest f32 so that both precisions see exactly the same input.
 fn r32(x: f64) -> f64 {
@@ -431,4 +437,82 @@ fn the_bounds_catch_an_f32_path_that_is_off_by_one_part_in_ten_thousand() {
 
 fn pol32_from(pol: &GaussianMlp<f64>, params: Vec<f32>) -> GaussianMlp<f32> {
     GaussianMlp::new(pol.arch().clone(), params).unwrap()
+}
+
+/// Relative errors (f32 vs f64) of the meta-gradient and meta-Fisher product through K inner
+/// steps with Meta-SGD step sizes and a scheduled log-std, worst over `seeds`. The step
+/// sizes are f32-representable, so both precisions see the same inputs.
+fn multi_step_meta_errors(arch: Arch, n: usize, n_tasks: u64, k: usize, seeds: &[u64]) -> [f64; 2] {
+    let mut worst = [0.0f64; 2];
+    for &seed in seeds {
+        let mut pol = policy(arch.clone(), -0.2, seed);
+        let log_std = (0..=k).map(|j| -1.5 - 0.125 * j as f64).collect();
+        let mut u =
+            InnerUpdate::constant(&pol, k, 0.05, log_std, AdvantageNorm::PerStep, true).unwrap();
+        let flat: Vec<f64> = u
+            .alpha_flat()
+            .iter()
+            .zip(direction(pol.n_params() * k, 900 + seed))
+            .map(|(&a, r)| ((a * (1.0 + 0.5 * r)) as f32) as f64)
+            .collect();
+        u.set_alpha_flat(&flat);
+        let data: Vec<MetaTask<f64>> = (0..n_tasks)
+            .map(|i| MetaTask {
+                inner: (0..k as u64)
+                    .map(|j| samples(&pol, n, 300 + 10 * i + j))
+                    .collect(),
+                outer: samples(&pol, n, 400 + i),
+            })
+            .collect();
+        let mut pol32 = cast_pol(&pol);
+        pol32.set_inner(Some(u.cast())).unwrap();
+        pol.set_inner(Some(u)).unwrap();
+        let data32: Vec<MetaTask<f32>> = data
+            .iter()
+            .map(|t| MetaTask {
+                inner: t.inner.iter().map(cast_samples).collect(),
+                outer: cast_samples(&t.outer),
+            })
+            .collect();
+        let cfg = TrpoConfig {
+            meta_sgd: true,
+            ..TrpoConfig::default()
+        };
+        let p64 = MetaProblem::new(&pol, &data, &cfg).unwrap();
+        let p32 = MetaProblem::new(&pol32, &data32, &cfg).unwrap();
+        let v = direction(p64.n_meta(), 500 + seed);
+        let v32: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+        let e = [
+            rel_err(&p32.gradient().unwrap(), &p64.gradient().unwrap()),
+            rel_err(&p32.fisher_vp(&v32).unwrap(), &p64.fisher_vp(&v).unwrap()),
+        ];
+        for (w, x) in worst.iter_mut().zip(e) {
+            *w = w.max(x);
+        }
+    }
+    worst
+}
+
+#[test]
+fn f32_multi_step_meta_sgd_products_match_f64() {
+    // K = 3 steps of per-parameter step sizes around 0.05, log-std −1.5 … −1.875, per-step
+    // normalised advantages; the meta-parameters are (θ, α₀, α₁, α₂). Bounds: the worst
+    // measured (AMD EPYC, AVX2; seeds 1–8, the paper network 1–3) times 10, rounded up.
+    let small = Arch {
+        obs_dim: 3,
+        hidden: vec![5, 4],
+        act_dim: 2,
+    };
+    check_meta(
+        "meta K=3 Meta-SGD 3→5→4→2, 4 tasks, N=20",
+        KernelPath::Auto,
+        multi_step_meta_errors(small, 20, 4, 3, &SEEDS),
+        MULTI_STEP_SMALL_BOUNDS,
+    );
+    check_meta(
+        "meta K=3 Meta-SGD 6→256→256→6, 2 tasks, N=200",
+        KernelPath::Auto,
+        multi_step_meta_errors(Arch::default(), 200, 2, 3, &SEEDS[..3]),
+        MULTI_STEP_PAPER_BOUNDS,
+    );
 }

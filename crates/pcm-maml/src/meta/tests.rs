@@ -337,3 +337,29 @@ fn non_finite_data_never_reaches_the_policy() {
     .validate()
     .is_err());
 }
+
+#[test]
+fn a_first_order_fisher_keeps_the_second_order_gradient() {
+    let pol = with_inner(problem(45).pol, 2, true);
+    let data = tasks_k(&pol, 2, 2);
+    let base = TrpoConfig {
+        meta_sgd: true,
+        ..TrpoConfig::default()
+    };
+    let mixed_cfg = TrpoConfig {
+        first_order_fisher: true,
+        ..base.clone()
+    };
+    let fo_cfg = TrpoConfig {
+        first_order: true,
+        ..base.clone()
+    };
+    let mixed = MetaProblem::new(&pol, &data, &mixed_cfg).unwrap();
+    let so = MetaProblem::new(&pol, &data, &base).unwrap();
+    let fo = MetaProblem::new(&pol, &data, &fo_cfg).unwrap();
+    let v = rand_vec(so.n_meta(), 3);
+    assert_eq!(mixed.gradient().unwrap(), so.gradient().unwrap());
+    assert_eq!(mixed.fisher_vp(&v).unwrap(), fo.fisher_vp(&v).unwrap());
+    // And the two Fisher products differ, so the flag is not a no-op.
+    assert!(rel_err(&so.fisher_vp(&v).unwrap(), &fo.fisher_vp(&v).unwrap()) > 1e-3);
+}
