@@ -15,7 +15,8 @@
 //! - Small vector kernels: [`dot`], [`axpy`], [`scale`], [`sum_sq`], [`all_finite`].
 //! - The kernel switch: [`KernelPath`], [`set_kernel_path`], [`with_kernel_path`] (force the
 //!   portable fallback, or cap at AVX2, for the process or one thread; also
-//!   `PCM_NUM_FORCE_FALLBACK=1`) and [`kernel_path`] (which path is active).
+//!   `PCM_NUM_FORCE_FALLBACK=1`) and [`kernel_path`] (which path is active); [`isa`], the
+//!   same choice as an [`Isa`], for other crates' run-time dispatch.
 //!
 //! Shape mismatches in the products, the cell step and the vector kernels are programming errors
 //! and panic with a message naming the function and the sizes (documented per function), in
@@ -41,7 +42,7 @@ pub use cell::lstm_cell;
 pub use faer::Par;
 pub use float::Float;
 pub use gemm::{gemm, View, ViewMut};
-pub use path::{kernel_path, set_kernel_path, with_kernel_path, KernelPath};
+pub use path::{isa, kernel_path, set_kernel_path, with_kernel_path, Isa, KernelPath};
 pub use rows::gemm_rows;
 pub use vec::{all_finite, axpy, dot, scale, sum_sq};
 

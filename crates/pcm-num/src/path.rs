@@ -149,23 +149,62 @@ pub(crate) fn allows_avx2() -> bool {
 /// kernels for [`crate::gemm_rows`] and [`crate::lstm_cell`], AVX2 loops for the activations),
 /// `"avx2"` (AVX2 + FMA loops) or `"fallback"` (portable loops only). Depends on the CPU and on
 /// the [`KernelPath`] setting in force ([`with_kernel_path`], else [`set_kernel_path`], else
-/// `PCM_NUM_FORCE_FALLBACK`).
+/// `PCM_NUM_FORCE_FALLBACK`). The name of [`isa`].
 ///
 /// ```
 /// let p = pcm_num::kernel_path();
 /// assert!(["avx512", "avx2", "fallback"].contains(&p));
 /// ```
 pub fn kernel_path() -> &'static str {
+    isa().name()
+}
+
+/// An instruction set that code may be compiled for and dispatched to at run time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Isa {
+    /// x86-64 with AVX-512F (`#[target_feature(enable = "avx512f")]`).
+    Avx512,
+    /// x86-64 with AVX2 and FMA (`#[target_feature(enable = "avx2,fma")]`).
+    Avx2,
+    /// The target's baseline (SSE2 on x86-64): the portable code as compiled.
+    Fallback,
+}
+
+impl Isa {
+    /// `"avx512"`, `"avx2"` or `"fallback"`, as [`kernel_path`] reports them.
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Avx512 => "avx512",
+            Isa::Avx2 => "avx2",
+            Isa::Fallback => "fallback",
+        }
+    }
+}
+
+/// The widest instruction set that the CPU supports and that the [`KernelPath`] setting in
+/// force on the calling thread allows: the one run-time dispatch of the workspace (the f32
+/// kernels here, the batched twin, the FMA-peak benchmark). A caller that gets
+/// [`Isa::Avx512`] or [`Isa::Avx2`] may call a function compiled with the matching
+/// `target_feature` (the CPU has been checked).
+///
+/// ```
+/// let isa = pcm_num::isa();
+/// assert_eq!(isa.name(), pcm_num::kernel_path());
+/// let capped = pcm_num::with_kernel_path(pcm_num::KernelPath::Fallback, pcm_num::isa);
+/// assert_eq!(capped, pcm_num::Isa::Fallback);
+/// ```
+#[inline]
+pub fn isa() -> Isa {
     #[cfg(target_arch = "x86_64")]
     {
         if allows_avx512() && x86::has_avx512() {
-            return "avx512";
+            return Isa::Avx512;
         }
         if allows_avx2() && x86::has_avx2() {
-            return "avx2";
+            return Isa::Avx2;
         }
     }
-    "fallback"
+    Isa::Fallback
 }
 
 /// Run-time CPU feature detection (cached by `std`: one atomic load per call).
