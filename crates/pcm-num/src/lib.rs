@@ -16,7 +16,8 @@
 //! - The kernel switch: [`KernelPath`], [`set_kernel_path`], [`with_kernel_path`] (force the
 //!   portable fallback, or cap at AVX2, for the process or one thread; also
 //!   `PCM_NUM_FORCE_FALLBACK=1`) and [`kernel_path`] (which path is active); [`isa`], the
-//!   same choice as an [`Isa`], for other crates' run-time dispatch.
+//!   same choice as an [`Isa`], and [`dispatch`], which runs safe code compiled for it (other
+//!   crates' run-time dispatch, without `unsafe` of their own).
 //!
 //! Shape mismatches in the products, the cell step and the vector kernels are programming errors
 //! and panic with a message naming the function and the sizes (documented per function), in
@@ -42,7 +43,7 @@ pub use cell::lstm_cell;
 pub use faer::Par;
 pub use float::Float;
 pub use gemm::{gemm, View, ViewMut};
-pub use path::{isa, kernel_path, set_kernel_path, with_kernel_path, Isa, KernelPath};
+pub use path::{dispatch, isa, kernel_path, set_kernel_path, with_kernel_path, Isa, KernelPath};
 pub use rows::gemm_rows;
 pub use vec::{all_finite, axpy, dot, scale, sum_sq};
 

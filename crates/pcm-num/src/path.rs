@@ -207,6 +207,42 @@ pub fn isa() -> Isa {
     Isa::Fallback
 }
 
+/// Runs `f` compiled for instruction set `isa` where the CPU supports it, else for the widest
+/// narrower one it supports (so any `isa` is safe to pass; [`isa`] gives the widest the CPU
+/// and the [`KernelPath`] setting allow). Safe code gets wider SIMD this way without `unsafe`
+/// of its own: `f` and what it calls are compiled inside a `#[target_feature]` function as far
+/// as the compiler inlines them into it, so the hot code should be `#[inline(always)]`
+/// (closures called once are inlined). Passing `isa` explicitly lets work spread over threads
+/// follow the caller's setting (rayon's workers do not see [`with_kernel_path`]).
+///
+/// Enabling these features changes how the code is compiled, not what it computes: Rust does
+/// not contract `a * b + c` into an FMA by itself, so plain IEEE arithmetic gives the same bits
+/// on every path (only `mul_add` and the intrinsics differ).
+///
+/// ```
+/// let v: Vec<f64> = (0..64).map(f64::from).collect();
+/// let sum = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>();
+/// let wide = pcm_num::dispatch(pcm_num::isa(), || sum(&v));
+/// let base = pcm_num::dispatch(pcm_num::Isa::Fallback, || sum(&v));
+/// assert_eq!(wide.to_bits(), base.to_bits());
+/// ```
+#[inline]
+pub fn dispatch<R>(isa: Isa, f: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if isa == Isa::Avx512 && x86::has_avx512() {
+            // SAFETY: the CPU supports AVX-512F (detected just above).
+            return unsafe { x86::run_avx512(f) };
+        }
+        if isa != Isa::Fallback && x86::has_avx2() {
+            // SAFETY: the CPU supports AVX2 and FMA (detected just above).
+            return unsafe { x86::run_avx2(f) };
+        }
+    }
+    let _ = isa;
+    f()
+}
+
 /// Run-time CPU feature detection (cached by `std`: one atomic load per call).
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod x86 {
@@ -220,6 +256,20 @@ pub(crate) mod x86 {
     #[inline]
     pub(crate) fn has_avx2() -> bool {
         std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+
+    /// `f()` compiled with AVX-512F (and what it implies) enabled.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    pub(crate) fn run_avx512<R>(f: impl FnOnce() -> R) -> R {
+        f()
+    }
+
+    /// `f()` compiled with AVX2 and FMA enabled.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub(crate) fn run_avx2<R>(f: impl FnOnce() -> R) -> R {
+        f()
     }
 }
 

@@ -7,6 +7,14 @@
 //! kinematics (a few `sin`/`cos` per step) and the camera noise (each arm's own generator,
 //! seeded as the scalar twin's) run per arm with the scalar twin's functions.
 //!
+//! The crate is built for the target's baseline (SSE2 on x86-64: two `f64` lanes per
+//! instruction). A group's step is also compiled with AVX2 + FMA and with AVX-512F enabled
+//! (the same source; the compiler then uses four or eight lanes per instruction) through
+//! [`pcm_num::dispatch`], at the instruction set [`pcm_num::isa`] picks on the calling thread
+//! (so `PCM_NUM_FORCE_FALLBACK` and [`pcm_num::with_kernel_path`] cap it too). Rust never
+//! contracts `a * b + c` into an FMA by itself and this code calls no `mul_add`, so every path
+//! computes the same IEEE operations and gives the same bits.
+//!
 //! Every arm's result is bit for bit the scalar twin's stepped alone, whatever the batch size
 //! and the number of threads (`tests/batch.rs`).
 
@@ -107,7 +115,9 @@ impl TwinBatch {
         group.rng[l] = rng.clone();
     }
 
-    /// One control period of one group; `cmds` and `out` hold its arms (≤ [`LANES`]).
+    /// One control period of one group; `cmds` and `out` hold its arms (≤ [`LANES`]). Inlined
+    /// into each of [`pcm_num::dispatch`]'s instruction-set variants.
+    #[inline(always)]
     fn step_group(template: &Twin, group: &mut Group, cmds: &[Pressures], out: &mut [Position]) {
         let p_max = template.config().p_max_kpa;
         let noise = template.config().noise_mm;
@@ -172,19 +182,34 @@ impl BatchDynamics for TwinBatch {
             check_finite("command", c)?;
         }
         let template = &self.template;
+        // Detected once, on the calling thread: its KernelPath setting holds for the rayon
+        // workers too.
+        let isa = pcm_num::isa();
         if self.groups.len() <= PAR_GROUPS {
             self.groups
                 .iter_mut()
                 .zip(commands.chunks(LANES))
                 .zip(positions.chunks_mut(LANES))
-                .for_each(|((g, c), p)| Self::step_group(template, g, c, p));
+                .for_each(|((g, c), p)| {
+                    pcm_num::dispatch(
+                        isa,
+                        #[inline(always)]
+                        || Self::step_group(template, g, c, p),
+                    )
+                });
         } else {
             self.groups
                 .par_iter_mut()
                 .zip(commands.par_chunks(LANES))
                 .zip(positions.par_chunks_mut(LANES))
                 .with_min_len(PAR_GROUPS)
-                .for_each(|((g, c), p)| Self::step_group(template, g, c, p));
+                .for_each(|((g, c), p)| {
+                    pcm_num::dispatch(
+                        isa,
+                        #[inline(always)]
+                        || Self::step_group(template, g, c, p),
+                    )
+                });
         }
         Ok(())
     }

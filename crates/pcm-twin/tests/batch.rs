@@ -1,8 +1,11 @@
 //! The batched twin equals B scalar twins stepped alone, bit for bit: random commands with the
 //! extremes 0 and p_max and values outside [0, p_max], resets at random pressures, NaN and ±∞
-//! rejected as the scalar twin rejects them, batch sizes around the lane width.
+//! rejected as the scalar twin rejects them, batch sizes around the lane width; on every
+//! instruction-set path of the batch (the AVX-512 and AVX2 builds of its step where the CPU has
+//! them, and the baseline build).
 
 use pcm_core::{BatchDynamics, Dynamics};
+use pcm_num::{with_kernel_path, KernelPath};
 use pcm_twin::{Twin, TwinBatch, TwinConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -21,7 +24,16 @@ fn bits(p: &[f64; 3]) -> [u64; 3] {
     p.map(f64::to_bits)
 }
 
+/// [`compare_on_path`] on every kernel path (`Auto`: AVX-512 where the CPU has it; `Avx2`;
+/// `Fallback`: the baseline build); the scalar twins never depend on the path.
 fn compare(cfg: TwinConfig, n: usize, steps: usize, seed: u64) {
+    for path in [KernelPath::Auto, KernelPath::Avx2, KernelPath::Fallback] {
+        with_kernel_path(path, || compare_on_path(cfg.clone(), n, steps, seed));
+    }
+}
+
+fn compare_on_path(cfg: TwinConfig, n: usize, steps: usize, seed: u64) {
+    let path = pcm_num::kernel_path();
     let p_max = cfg.p_max_kpa;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut batch = TwinBatch::new(cfg.clone(), n).unwrap();
@@ -54,7 +66,11 @@ fn compare(cfg: TwinConfig, n: usize, steps: usize, seed: u64) {
         batch.step_all(&cmds, &mut pos).unwrap();
         for (b, s) in singles.iter_mut().enumerate() {
             let want = s.step(&cmds[b]).unwrap();
-            assert_eq!(bits(&pos[b]), bits(&want), "n {n}, step {t}, arm {b}");
+            assert_eq!(
+                bits(&pos[b]),
+                bits(&want),
+                "{path}: n {n}, step {t}, arm {b}"
+            );
             assert_eq!(
                 batch.pressures(b).unwrap().map(f64::to_bits),
                 s.pressures().map(f64::to_bits)
