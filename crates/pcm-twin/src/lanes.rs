@@ -3,7 +3,9 @@
 //!
 //! [`F64x8`] is an array of eight `f64` whose every operation is the `f64` operation applied
 //! lane by lane (written as plain loops that the compiler vectorises), and comparisons give a
-//! lane mask ([`M8`]) used by [`Real::select`] where the scalar code branches. IEEE arithmetic
+//! lane mask ([`M8`]: all ones or all zeros per lane, the layout of a SIMD comparison's result,
+//! so that comparisons and selects compile to vector compares and blends) used by
+//! [`Real::select`] where the scalar code branches. IEEE arithmetic
 //! is exact per lane, so an equation written once over `T: Real` gives, in every lane of
 //! [`F64x8`], the bits that `T = f64` gives for that arm alone: the batched twin
 //! ([`crate::TwinBatch`]) and the scalar twin ([`crate::Twin`]) agree bit for bit.
@@ -121,9 +123,25 @@ impl Real for f64 {
 #[repr(align(64))]
 pub struct F64x8(pub [f64; LANES]);
 
-/// A lane mask of [`F64x8`].
+/// A lane mask of [`F64x8`]: per lane `u64::MAX` (set) or 0 (clear), as a SIMD comparison
+/// writes it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct M8(pub [bool; LANES]);
+#[repr(align(64))]
+pub struct M8(pub [u64; LANES]);
+
+impl M8 {
+    /// The mask of `f` per lane.
+    #[inline(always)]
+    pub fn from_fn(f: impl Fn(usize) -> bool) -> Self {
+        M8(std::array::from_fn(|i| if f(i) { u64::MAX } else { 0 }))
+    }
+
+    /// Whether lane `i` is set.
+    #[inline(always)]
+    pub fn lane(self, i: usize) -> bool {
+        self.0[i] != 0
+    }
+}
 
 impl F64x8 {
     #[inline(always)]
@@ -136,7 +154,7 @@ impl F64x8 {
     }
     #[inline(always)]
     fn cmp(self, o: Self, f: impl Fn(f64, f64) -> bool) -> M8 {
-        M8(std::array::from_fn(|i| f(self.0[i], o.0[i])))
+        M8::from_fn(|i| f(self.0[i], o.0[i]))
     }
 }
 
@@ -210,13 +228,14 @@ impl Real for F64x8 {
     }
     #[inline(always)]
     fn select(m: M8, a: Self, b: Self) -> Self {
-        Self(std::array::from_fn(
-            |i| if m.0[i] { a.0[i] } else { b.0[i] },
-        ))
+        // A bitwise blend: exactly a's bits where the lane is set, b's where it is clear.
+        Self(std::array::from_fn(|i| {
+            f64::from_bits((m.0[i] & a.0[i].to_bits()) | (!m.0[i] & b.0[i].to_bits()))
+        }))
     }
     #[inline(always)]
     fn any(m: M8) -> bool {
-        m.0.iter().any(|&b| b)
+        m.0.iter().fold(0, |acc, &b| acc | b) != 0
     }
     #[inline(always)]
     fn max(self, o: Self) -> Self {
@@ -240,7 +259,7 @@ impl Real for F64x8 {
     }
     #[inline(always)]
     fn is_finite(self) -> M8 {
-        M8(self.0.map(f64::is_finite))
+        M8::from_fn(|i| self.0[i].is_finite())
     }
 }
 
@@ -280,8 +299,11 @@ mod tests {
         );
         assert_eq!(bits(Real::signum(a)), each(&|x, _| x.signum()));
         let m = a.greater(b);
+        assert_eq!(F64x8::any(m), (0..LANES).any(|i| xs[i] > rot[i]));
+        assert!(!F64x8::any(M8([0; LANES])));
         for i in 0..LANES {
-            assert_eq!(m.0[i], xs[i] > rot[i]);
+            assert_eq!(m.lane(i), xs[i] > rot[i]);
+            assert_eq!(m.0[i], if xs[i] > rot[i] { u64::MAX } else { 0 });
             let s = F64x8::select(m, a, b).0[i];
             assert_eq!(
                 s.to_bits(),
