@@ -42,6 +42,7 @@ pub struct BendFunctions {
 
 impl BendFunctions {
     /// Evaluate at u = θ² ≥ 0.
+    #[inline]
     pub fn at(u: f64) -> Self {
         let theta = u.sqrt();
         if theta < TAYLOR_THETA {
@@ -124,19 +125,26 @@ pub fn section_pose(q: &SectionQ, d: f64) -> SectionPose {
 /// of [`section_pose`] without the derivatives (the fast path of every twin step).
 #[inline]
 pub fn section_transform(q: &SectionQ, d: f64) -> (Vector3<f64>, Matrix3<f64>) {
+    let (p, bf) = section_tip(q, d);
+    let w = skew(&Vector3::new(-q.y / d, q.x / d, 0.0));
+    (p, Matrix3::identity() + w * bf.f2 + w * w * bf.g)
+}
+
+/// The tip position of [`section_transform`] alone (the second section's orientation is not
+/// needed for the arm's tip), and the bend functions it used.
+#[inline]
+fn section_tip(q: &SectionQ, d: f64) -> (Vector3<f64>, BendFunctions) {
     let (dx, dy, s) = (q.x, q.y, q.z);
     let bf = BendFunctions::at((dx * dx + dy * dy) / (d * d));
     let c = s / d;
-    let p = Vector3::new(c * dx * bf.g, c * dy * bf.g, s * bf.f2);
-    let w = skew(&Vector3::new(-dy / d, dx / d, 0.0));
-    (p, Matrix3::identity() + w * bf.f2 + w * w * bf.g)
+    (Vector3::new(c * dx * bf.g, c * dy * bf.g, s * bf.f2), bf)
 }
 
 /// Tip of the two-section arm: tip = p₁ + R₁ p₂ (m).
 #[inline]
 pub fn tip(q1: &SectionQ, q2: &SectionQ, d: f64) -> Vector3<f64> {
     let (p1, r1) = section_transform(q1, d);
-    let (p2, _) = section_transform(q2, d);
+    let (p2, _) = section_tip(q2, d);
     p1 + r1 * p2
 }
 
