@@ -210,10 +210,13 @@ pub fn isa() -> Isa {
 /// Runs `f` compiled for instruction set `isa` where the CPU supports it, else for the widest
 /// narrower one it supports (so any `isa` is safe to pass; [`isa`] gives the widest the CPU
 /// and the [`KernelPath`] setting allow). Safe code gets wider SIMD this way without `unsafe`
-/// of its own: `f` and what it calls are compiled inside a `#[target_feature]` function as far
-/// as the compiler inlines them into it, so the hot code should be `#[inline(always)]`
-/// (closures called once are inlined). Passing `isa` explicitly lets work spread over threads
-/// follow the caller's setting (rayon's workers do not see [`with_kernel_path`]).
+/// of its own: `f` and what it calls are compiled inside a `#[target_feature]` function only as
+/// far as the compiler inlines them into it, so mark the closure itself and the hot code it
+/// calls `#[inline(always)]` (`dispatch(isa, #[inline(always)] || hot(x))`): without that
+/// attribute on the closure LLVM may tail-call the closure compiled for the baseline, and the
+/// wider path does nothing (seen with `TwinBatch`'s group step). Passing `isa` explicitly lets
+/// work spread over threads follow the caller's setting (rayon's workers do not see
+/// [`with_kernel_path`]).
 ///
 /// Enabling these features changes how the code is compiled, not what it computes: Rust does
 /// not contract `a * b + c` into an FMA by itself, so plain IEEE arithmetic gives the same bits
@@ -222,7 +225,7 @@ pub fn isa() -> Isa {
 /// ```
 /// let v: Vec<f64> = (0..64).map(f64::from).collect();
 /// let sum = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>();
-/// let wide = pcm_num::dispatch(pcm_num::isa(), || sum(&v));
+/// let wide = pcm_num::dispatch(pcm_num::isa(), #[inline(always)] || sum(&v));
 /// let base = pcm_num::dispatch(pcm_num::Isa::Fallback, || sum(&v));
 /// assert_eq!(wide.to_bits(), base.to_bits());
 /// ```
