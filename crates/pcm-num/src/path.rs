@@ -149,23 +149,101 @@ pub(crate) fn allows_avx2() -> bool {
 /// kernels for [`crate::gemm_rows`] and [`crate::lstm_cell`], AVX2 loops for the activations),
 /// `"avx2"` (AVX2 + FMA loops) or `"fallback"` (portable loops only). Depends on the CPU and on
 /// the [`KernelPath`] setting in force ([`with_kernel_path`], else [`set_kernel_path`], else
-/// `PCM_NUM_FORCE_FALLBACK`).
+/// `PCM_NUM_FORCE_FALLBACK`). The name of [`isa`].
 ///
 /// ```
 /// let p = pcm_num::kernel_path();
 /// assert!(["avx512", "avx2", "fallback"].contains(&p));
 /// ```
 pub fn kernel_path() -> &'static str {
+    isa().name()
+}
+
+/// An instruction set that code may be compiled for and dispatched to at run time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Isa {
+    /// x86-64 with AVX-512F (`#[target_feature(enable = "avx512f")]`).
+    Avx512,
+    /// x86-64 with AVX2 and FMA (`#[target_feature(enable = "avx2,fma")]`).
+    Avx2,
+    /// The target's baseline (SSE2 on x86-64): the portable code as compiled.
+    Fallback,
+}
+
+impl Isa {
+    /// `"avx512"`, `"avx2"` or `"fallback"`, as [`kernel_path`] reports them.
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Avx512 => "avx512",
+            Isa::Avx2 => "avx2",
+            Isa::Fallback => "fallback",
+        }
+    }
+}
+
+/// The widest instruction set that the CPU supports and that the [`KernelPath`] setting in
+/// force on the calling thread allows: the one run-time dispatch of the workspace (the f32
+/// kernels here, the batched twin, the FMA-peak benchmark). A caller that gets
+/// [`Isa::Avx512`] or [`Isa::Avx2`] may call a function compiled with the matching
+/// `target_feature` (the CPU has been checked).
+///
+/// ```
+/// let isa = pcm_num::isa();
+/// assert_eq!(isa.name(), pcm_num::kernel_path());
+/// let capped = pcm_num::with_kernel_path(pcm_num::KernelPath::Fallback, pcm_num::isa);
+/// assert_eq!(capped, pcm_num::Isa::Fallback);
+/// ```
+#[inline]
+pub fn isa() -> Isa {
     #[cfg(target_arch = "x86_64")]
     {
         if allows_avx512() && x86::has_avx512() {
-            return "avx512";
+            return Isa::Avx512;
         }
         if allows_avx2() && x86::has_avx2() {
-            return "avx2";
+            return Isa::Avx2;
         }
     }
-    "fallback"
+    Isa::Fallback
+}
+
+/// Runs `f` compiled for instruction set `isa` where the CPU supports it, else for the widest
+/// narrower one it supports (so any `isa` is safe to pass; [`isa`] gives the widest the CPU
+/// and the [`KernelPath`] setting allow). Safe code gets wider SIMD this way without `unsafe`
+/// of its own: `f` and what it calls are compiled inside a `#[target_feature]` function only as
+/// far as the compiler inlines them into it, so mark the closure itself and the hot code it
+/// calls `#[inline(always)]` (`dispatch(isa, #[inline(always)] || hot(x))`): without that
+/// attribute on the closure LLVM may tail-call the closure compiled for the baseline, and the
+/// wider path does nothing (seen with `TwinBatch`'s group step). Passing `isa` explicitly lets
+/// work spread over threads follow the caller's setting (rayon's workers do not see
+/// [`with_kernel_path`]).
+///
+/// Enabling these features changes how the code is compiled, not what it computes: Rust does
+/// not contract `a * b + c` into an FMA by itself, so plain IEEE arithmetic gives the same bits
+/// on every path (only `mul_add` and the intrinsics differ).
+///
+/// ```
+/// let v: Vec<f64> = (0..64).map(f64::from).collect();
+/// let sum = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>();
+/// let wide = pcm_num::dispatch(pcm_num::isa(), #[inline(always)] || sum(&v));
+/// let base = pcm_num::dispatch(pcm_num::Isa::Fallback, || sum(&v));
+/// assert_eq!(wide.to_bits(), base.to_bits());
+/// ```
+#[inline]
+pub fn dispatch<R>(isa: Isa, f: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if isa == Isa::Avx512 && x86::has_avx512() {
+            // SAFETY: the CPU supports AVX-512F (detected just above).
+            return unsafe { x86::run_avx512(f) };
+        }
+        if isa != Isa::Fallback && x86::has_avx2() {
+            // SAFETY: the CPU supports AVX2 and FMA (detected just above).
+            return unsafe { x86::run_avx2(f) };
+        }
+    }
+    let _ = isa;
+    f()
 }
 
 /// Run-time CPU feature detection (cached by `std`: one atomic load per call).
@@ -181,6 +259,20 @@ pub(crate) mod x86 {
     #[inline]
     pub(crate) fn has_avx2() -> bool {
         std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+
+    /// `f()` compiled with AVX-512F (and what it implies) enabled.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    pub(crate) fn run_avx512<R>(f: impl FnOnce() -> R) -> R {
+        f()
+    }
+
+    /// `f()` compiled with AVX2 and FMA enabled.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub(crate) fn run_avx2<R>(f: impl FnOnce() -> R) -> R {
+        f()
     }
 }
 
