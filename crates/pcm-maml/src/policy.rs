@@ -279,7 +279,7 @@ impl<T: Float> GaussianMlp<T> {
 
     /// Remove and return the inner update.
     pub fn take_inner(&mut self) -> Option<InnerUpdate<T>> {
-        self.inner.take().map(|a| Arc::unwrap_or_clone(a))
+        self.inner.take().map(Arc::unwrap_or_clone)
     }
 
     /// Offset of the log-std block in the flat vector (it runs to the end).
