@@ -420,8 +420,10 @@ fn coloured_pixels(path: &Path) -> usize {
     assert!(ch >= 3, "{}: {:?}", path.display(), info.color_type);
     let (w, h) = (info.width as usize, info.height as usize);
     let mut n = 0;
-    for y in h * 15 / 100..h * 85 / 100 {
-        for x in w * 15 / 100..w * 85 / 100 {
+    // The plot areas, without the outer margin (titles and axis labels are black or grey,
+    // which do not count; a series may lie near a plot area's edge, inside the 5 % pad).
+    for y in h * 5 / 100..h * 95 / 100 {
+        for x in w * 5 / 100..w * 95 / 100 {
             let p = &buf[(y * w + x) * ch..(y * w + x) * ch + 3];
             let (lo, hi) = (p.iter().min().unwrap(), p.iter().max().unwrap());
             if hi - lo > 40 {

@@ -519,13 +519,13 @@ fn fig_meta_training(dir: &Path, log: &Path, dynamics: &str) -> anyhow::Result<(
     for (p, key, unit) in [(&mut ret, "return", ""), (&mut dist, "distance_mm", "")] {
         let _ = unit;
         p.series.push(Series {
-            name: "before the inner step (meta-policy)".into(),
+            name: "before the inner update (meta-policy)".into(),
             points: get(&format!("pre_{key}")),
             color: colors::GREY,
             style: Style::LineDots,
         });
         p.series.push(Series {
-            name: "after one inner step (post-adaptation)".into(),
+            name: "after the inner update (post-adaptation)".into(),
             points: get(&format!("post_{key}")),
             color: colors::MAML,
             style: Style::LineDots,

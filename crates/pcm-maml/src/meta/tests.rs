@@ -222,17 +222,7 @@ fn meta_gradient_matches_finite_differences_of_the_post_adaptation_surrogate() {
         };
         let prob = MetaProblem::new(&pol, &data, &cfg).unwrap();
         let g = prob.gradient().unwrap();
-        let eps = 1e-5;
-        let np = pol.n_params();
-        let fd: Vec<f64> = (0..np)
-            .map(|i| {
-                let mut e = vec![0.0; np];
-                e[i] = 1.0;
-                let lp = prob.evaluate(&shifted(pol.params(), &e, eps)).unwrap().0;
-                let lm = prob.evaluate(&shifted(pol.params(), &e, -eps)).unwrap().0;
-                (lp - lm) / (2.0 * eps)
-            })
-            .collect();
+        let fd = fd_grad(pol.params(), 1e-5, |th| prob.evaluate(th).unwrap().0);
         let r = rel_err(&g, &fd);
         if first_order {
             // The first-order gradient drops the (I − αH) factor: it must differ.
@@ -255,19 +245,8 @@ fn meta_fisher_product_is_the_hessian_of_the_mean_kl_through_adaptation() {
     let prob = MetaProblem::new(&pol, &data, &cfg).unwrap();
     let v = rand_vec(pol.n_params(), 5);
     let fv = prob.fisher_vp(&v).unwrap();
-    let eps = 1e-4;
     let np = pol.n_params();
-    let theta = pol.params();
-    let fd: Vec<f64> = (0..np)
-        .map(|i| {
-            let at = |su: f64, sv: f64| {
-                let mut q = shifted(theta, &v, sv * eps);
-                q[i] += su * eps;
-                prob.evaluate(&q).unwrap().1
-            };
-            (at(1.0, 1.0) - at(1.0, -1.0) - at(-1.0, 1.0) + at(-1.0, -1.0)) / (4.0 * eps * eps)
-        })
-        .collect();
+    let fd = fd_hvp(pol.params(), &v, 1e-4, |th| prob.evaluate(th).unwrap().1);
     let r = rel_err(&fv, &fd);
     assert!(r < 1e-6, "relative error {r}");
     // Damping adds damping·v.
