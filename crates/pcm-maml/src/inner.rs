@@ -147,9 +147,14 @@ impl<T: Float> InnerUpdate<T> {
 
     /// Put c_k into `params` (the log-std block := ℓ_k when scheduled; else nothing).
     pub fn prepare(&self, k: usize, pol: &mut GaussianMlp<T>) {
+        let o = pol.log_std_offset();
+        self.set_log_std(k, &mut pol.params_mut()[o..]);
+    }
+
+    /// The log-std block := ℓ_k when scheduled.
+    fn set_log_std(&self, k: usize, log_std: &mut [T]) {
         if let Some(l) = self.log_std_at(k) {
-            let o = pol.log_std_offset();
-            pol.params_mut()[o..].fill(T::from_f64(l));
+            log_std.fill(T::from_f64(l));
         }
     }
 
@@ -172,9 +177,7 @@ impl<T: Float> InnerUpdate<T> {
             .zip(&self.alpha[k])
             .map(|((&t, &g), &a)| t - s * a * g)
             .collect();
-        if let Some(l) = self.log_std_at(k + 1) {
-            p[pol.log_std_offset()..].fill(T::from_f64(l));
-        }
+        self.set_log_std(k + 1, &mut p[pol.log_std_offset()..]);
         p
     }
 

@@ -419,15 +419,15 @@ impl<'a, T: Float> MetaProblem<'a, T> {
         self.update.mask(self.pol, &mut d);
         for (k, st) in s.steps.iter().enumerate() {
             let a = self.update.alpha(k);
-            let mut next = d.clone();
+            // H_k δθ_k is taken before δθ_k is updated in place.
             if second_order {
                 let hv = self.hvp(st, &task.inner[k], &d)?;
-                for ((n, &a), h) in next.iter_mut().zip(a).zip(hv) {
+                for ((n, &a), h) in d.iter_mut().zip(a).zip(hv) {
                     *n -= a * h;
                 }
             }
             if self.cfg.meta_sgd {
-                for ((n, &g), &va) in next
+                for ((n, &g), &va) in d
                     .iter_mut()
                     .zip(&st.eval.grad)
                     .zip(&v[p * (1 + k)..p * (2 + k)])
@@ -435,8 +435,7 @@ impl<'a, T: Float> MetaProblem<'a, T> {
                     *n -= g * va;
                 }
             }
-            self.update.mask(self.pol, &mut next);
-            d = next;
+            self.update.mask(self.pol, &mut d);
         }
         Ok(d)
     }
