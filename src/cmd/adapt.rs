@@ -37,8 +37,10 @@ pub struct Args {
     /// Seed of the sampling and of the random initialisation (overrides the config file).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Optimiser of the updates (after the first `sgd_first` SGD steps, none by default): `adam`
-    /// (paper) or `sgd`.
+    /// Optimiser of the updates after the meta-policy's learned inner steps (and the first
+    /// `sgd_first` SGD steps, none by default): `natural` (the default: natural policy
+    /// gradient at a KL radius), `adam` (the paper), `sgd` or `learned` (the last learned
+    /// step again).
     #[arg(long)]
     pub optimizer: Option<String>,
     /// Adam learning rate (overrides the config file).
@@ -271,9 +273,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(o) = &args.optimizer {
         cfg.optimizer = match o.as_str() {
+            "natural" => Optimizer::Natural,
             "adam" => Optimizer::Adam,
             "sgd" => Optimizer::Sgd,
-            other => bail!("--optimizer {other:?}: expected `adam` or `sgd`"),
+            "learned" => Optimizer::Learned,
+            other => bail!("--optimizer {other:?}: expected `natural`, `adam`, `sgd` or `learned`"),
         };
     }
     cfg.validate()?;

@@ -24,7 +24,7 @@ use crate::returns::{check_discount, AdvantageNorm};
 use crate::rollout::{derive_seed, rollout, ActionMode, Rollout};
 use crate::MamlError;
 use pcm_core::{BatchDynamics, Position};
-use pcm_env::VecEnv;
+use pcm_env::{RewardKind, VecEnv};
 use pcm_num::{Adam, AdamConfig, Float};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -42,7 +42,19 @@ pub enum Optimizer {
     /// unless the schedule is on). A policy without an inner update (a random
     /// initialisation) falls back to Adam.
     Learned,
+    /// Natural policy gradient (Kakade 2001; TRPO's step without its line search): solve
+    /// (F + λI) x = g by conjugate gradients, F the Fisher of the policy on the batch's
+    /// states ([`GaussianMlp::fisher_vp`]), and step θ ← θ − β x with β = √(2δ / xᵀFx), so
+    /// that the step's mean KL is δ = `natural_max_kl` (second order). For the Gaussian
+    /// policy the KL of a mean change is Σ_k Δμ_k² / (2σ_k²): the step in action space is
+    /// ≈ σ√(2δ), so it shrinks with the exploration noise, where Adam's per-parameter
+    /// steps of ≈ η on all 69k parameters do not.
+    Natural,
 }
+
+/// Distance scale of [`AdaptConfig::reward`], mm (the paper's 100 mm; with normalised
+/// advantages only its ratio to the errors' spread matters).
+pub const ADAPT_REWARD_SCALE_MM: f64 = 100.0;
 
 /// Settings of [`adapt`] (TOML/JSON; unknown fields rejected, missing ones defaulted).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -52,10 +64,23 @@ pub struct AdaptConfig {
     pub updates: usize,
     /// Trajectories sampled per update (paper: 20).
     pub trajectories: usize,
-    /// Optimiser after the first `sgd_first` updates.
+    /// Optimiser after the learned inner steps and the first `sgd_first` updates (default
+    /// [`Optimizer::Natural`]; the paper's is Adam).
     pub optimizer: Optimizer,
-    /// Adam learning rate.
+    /// Adam learning rate η (of the first update; see `lr_final`).
     pub lr: f64,
+    /// Learning-rate anneal: η_u = η + (η_final − η)·min(1, u / U_η), the same shape as the
+    /// log-std schedule (`None`: η throughout).
+    pub lr_final: Option<f64>,
+    /// U_η: length of the learning-rate anneal in updates.
+    pub lr_anneal_updates: usize,
+    /// δ of [`Optimizer::Natural`]: the mean KL of each step, to second order (default 1.0,
+    /// chosen on the tuning targets among 0.01, 0.1, 0.3 and 1; bench/results/maml-adapt.md).
+    pub natural_max_kl: f64,
+    /// Conjugate-gradient iterations of [`Optimizer::Natural`].
+    pub natural_cg_iters: usize,
+    /// Damping λ of [`Optimizer::Natural`]'s Fisher, (F + λI).
+    pub natural_damping: f64,
     /// Number of initial updates taken as the meta-training inner SGD step α.
     pub sgd_first: usize,
     /// SGD step α (the meta-training inner step size).
@@ -101,6 +126,17 @@ pub struct AdaptConfig {
     /// schedule from update K + 1 on. Ignored for a policy without one (a random
     /// initialisation). The adapted policy never carries it.
     pub inner_update: bool,
+    /// The reward the updates maximise, recomputed from each trajectory's measured positions
+    /// and its target with a 100 mm scale (`None`: the environment's own, SPEC §6's eq. 18 by
+    /// default). The records' returns stay the environment's. Default `distance`,
+    /// r = −‖x − x*‖ / 100 mm: with eq. 18's r = −‖x − x*‖² / (100 mm)² the last millimetres
+    /// weigh little against the transient from rest, and the updates settle 5–20 mm short of
+    /// many targets (bench/results/maml-adapt.md).
+    pub reward: Option<RewardKind>,
+    /// Antithetic sampling ([`ActionMode::Antithetic`]): the trajectories of an update come
+    /// in pairs with opposite exploration noise, which cancels much of the 20-trajectory
+    /// gradient's noise near the target.
+    pub antithetic: bool,
     /// Seed of the sampling noise and the environment noise.
     pub seed: u64,
 }
@@ -110,8 +146,13 @@ impl Default for AdaptConfig {
         Self {
             updates: 60,
             trajectories: 20,
-            optimizer: Optimizer::Adam,
+            optimizer: Optimizer::Natural,
             lr: 1e-3,
+            lr_final: None,
+            lr_anneal_updates: 40,
+            natural_max_kl: 1.0,
+            natural_cg_iters: 10,
+            natural_damping: 1e-3,
             sgd_first: 0,
             alpha: 0.1,
             gamma: 0.99,
@@ -127,16 +168,50 @@ impl Default for AdaptConfig {
             max_shrinks: 0,
             stop_error_mm: 0.0,
             inner_update: true,
+            reward: Some(RewardKind::Distance),
+            antithetic: false,
             seed: 0,
         }
     }
 }
 
 impl AdaptConfig {
+    /// The adaptation the plant fine-tuning ([`crate::plant::FinetuneConfig`]) was tuned and
+    /// measured with (bench/results/lab): the defaults before the natural step, Adam at η and
+    /// the environment's own reward (eq. 18). The plant procedures keep it until they are
+    /// measured again with [`Optimizer::Natural`] and the distance reward.
+    pub fn measured_on_plants() -> Self {
+        Self {
+            optimizer: Optimizer::Adam,
+            reward: None,
+            ..Self::default()
+        }
+    }
+
+    /// How an update's trajectories sample their actions, with the given seed.
+    pub fn sampling(&self, seed: u64) -> ActionMode {
+        if self.antithetic {
+            ActionMode::Antithetic(seed)
+        } else {
+            ActionMode::Sample(seed)
+        }
+    }
+
     /// The scheduled log-std of update u: ℓ_start + (ℓ_final − ℓ_start)·min(1, u / U).
     pub fn log_std_at(&self, u: usize) -> f64 {
         let f = (u as f64 / self.log_std_anneal_updates.max(1) as f64).min(1.0);
         self.log_std_start + (self.log_std_final - self.log_std_start) * f
+    }
+
+    /// The Adam learning rate of update u, before any shrink: η + (η_final − η)·min(1, u / U_η).
+    pub fn lr_at(&self, u: usize) -> f64 {
+        match self.lr_final {
+            None => self.lr,
+            Some(f) => {
+                let t = (u as f64 / self.lr_anneal_updates.max(1) as f64).min(1.0);
+                self.lr * (1.0 - t) + f * t
+            }
+        }
     }
 
     /// Check every field; the message names the field and the value.
@@ -147,7 +222,12 @@ impl AdaptConfig {
         if self.trajectories == 0 {
             return bad("trajectories", "0".into(), "≥ 1");
         }
-        for (f, v) in [("lr", self.lr), ("alpha", self.alpha)] {
+        for (f, v) in [
+            ("lr", self.lr),
+            ("lr_final", self.lr_final.unwrap_or(self.lr)),
+            ("natural_max_kl", self.natural_max_kl),
+            ("alpha", self.alpha),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return bad(f, v.to_string(), "a finite value > 0");
             }
@@ -159,6 +239,13 @@ impl AdaptConfig {
             if !(v.is_finite() && (-20.0..=5.0).contains(&v)) {
                 return bad(f, v.to_string(), "a log-std in [-20, 5]");
             }
+        }
+        if !(self.natural_damping.is_finite() && self.natural_damping >= 0.0) {
+            return bad(
+                "natural_damping",
+                self.natural_damping.to_string(),
+                "a finite value ≥ 0",
+            );
         }
         if !(self.shrink.is_finite() && self.shrink > 0.0 && self.shrink <= 1.0) {
             return bad("shrink", self.shrink.to_string(), "a factor in (0, 1]");
@@ -418,7 +505,6 @@ impl<T: Float> Adapter<T> {
                 pol.params_mut().copy_from_slice(&b.params);
             }
             self.step_scale *= c.shrink;
-            self.adam.set_lr(c.lr * self.step_scale);
             self.adam.reset();
             self.shrinks += 1;
             self.since_best = 0;
@@ -462,7 +548,12 @@ impl<T: Float> Adapter<T> {
                     .map(|i| (i, i.steps() - 1))
             });
         let norm = learned.map_or(c.advantage_norm, |(i, _)| i.advantage_norm());
-        let samples = batch.to_samples::<T>(c.gamma, c.gae_lambda, norm)?;
+        let samples = match c.reward {
+            None => batch.to_samples::<T>(c.gamma, c.gae_lambda, norm)?,
+            Some(kind) => batch
+                .with_reward(kind, ADAPT_REWARD_SCALE_MM)
+                .to_samples::<T>(c.gamma, c.gae_lambda, norm)?,
+        };
         let inner = inner_eval(pol, &samples)?;
         let finite = inner.loss.is_finite() && pcm_num::all_finite(&inner.grad);
         if finite {
@@ -472,7 +563,11 @@ impl<T: Float> Adapter<T> {
             } else if self.update < c.sgd_first || c.optimizer == Optimizer::Sgd {
                 let p = sgd_params(pol.params(), &inner.grad, c.alpha * self.step_scale);
                 pol.params_mut().copy_from_slice(&p);
+            } else if c.optimizer == Optimizer::Natural {
+                let p = natural_step(pol, &inner, c.natural_max_kl * self.step_scale, c)?;
+                pol.params_mut().copy_from_slice(&p);
             } else {
+                self.adam.set_lr(c.lr_at(self.update) * self.step_scale);
                 self.adam.step(pol.params_mut(), &inner.grad)?;
             }
         }
@@ -480,6 +575,43 @@ impl<T: Float> Adapter<T> {
         self.schedule(pol);
         Ok(finite)
     }
+}
+
+/// The natural-gradient step of [`Optimizer::Natural`] from the inner evaluation at `pol`:
+/// x ≈ (F + λI)⁻¹ g by CG, θ − √(2δ / xᵀFx)·x. A direction with no curvature (xᵀFx ≤ 0 or
+/// not finite) leaves θ as it is.
+fn natural_step<T: Float>(
+    pol: &GaussianMlp<T>,
+    inner: &crate::meta::InnerEval<T>,
+    max_kl: f64,
+    c: &AdaptConfig,
+) -> Result<Vec<T>, MamlError> {
+    let damp = T::from_f64(c.natural_damping);
+    let fvp = |v: &[T]| -> Result<Vec<T>, MamlError> {
+        let mut f = pol.fisher_vp(&inner.fwd, v)?;
+        for (fi, &vi) in f.iter_mut().zip(v) {
+            *fi += damp * vi;
+        }
+        Ok(f)
+    };
+    // With the exploration schedule the log-std is overwritten after the step: spend none of
+    // the KL on it (F has no cross terms between ℓ and the mean's parameters).
+    let mut g = inner.grad.clone();
+    if c.log_std_schedule {
+        g[pol.log_std_offset()..].fill(T::ZERO);
+    }
+    let cg = crate::cg::conjugate_gradient(fvp, &g, c.natural_cg_iters, 1e-10)?;
+    let fx = pol.fisher_vp(&inner.fwd, &cg.x)?;
+    let xfx: f64 =
+        cg.x.iter()
+            .zip(&fx)
+            .map(|(a, b)| a.to_f64() * b.to_f64())
+            .sum();
+    if !(xfx.is_finite() && xfx > 0.0) {
+        return Ok(pol.params().to_vec());
+    }
+    let beta = (2.0 * max_kl / xfx).sqrt();
+    Ok(sgd_params(pol.params(), &cg.x, beta))
 }
 
 /// Adapt `pol` in place to the task of `env` (whose B arms all carry the target; B =
@@ -525,7 +657,7 @@ pub fn adapt_with<B: BatchDynamics, E: BatchDynamics, T: Float>(
             env,
             pol,
             derive_seed(cfg.seed, &[u as u64, 0]),
-            ActionMode::Sample(derive_seed(cfg.seed, &[u as u64, 1])),
+            cfg.sampling(derive_seed(cfg.seed, &[u as u64, 1])),
         )?;
         let (eval_return, err, positions) = evaluate(pol, eval_env, eval_seed)?;
         let rec = UpdateRecord {
@@ -673,6 +805,57 @@ mod tests {
         assert!(off.iter().any(|&l| l != 0.0), "{off:?}");
     }
 
+    #[test]
+    fn learning_rate_anneal() {
+        let c = AdaptConfig {
+            lr: 2e-3,
+            lr_final: Some(2e-4),
+            lr_anneal_updates: 10,
+            ..AdaptConfig::default()
+        };
+        assert_eq!(c.lr_at(0), 2e-3);
+        assert!((c.lr_at(5) - 1.1e-3).abs() < 1e-15);
+        assert_eq!(c.lr_at(10), 2e-4);
+        assert_eq!(c.lr_at(99), 2e-4);
+        assert_eq!(AdaptConfig::default().lr_at(99), 1e-3);
+        let bad = AdaptConfig {
+            lr_final: Some(0.0),
+            ..c
+        };
+        assert!(bad.validate().unwrap_err().to_string().contains("lr_final"));
+    }
+
+    #[test]
+    fn natural_step_spends_the_kl_radius() {
+        // θ' = θ − √(2δ/xᵀFx)·x with x = (F + λI)⁻¹g: the step's true mean KL is δ to second
+        // order, and it descends L_in (gᵀΔθ < 0). The log-std, overwritten by the schedule,
+        // does not move.
+        let pol = small_policy();
+        let mut env = small_env(6);
+        let batch = rollout(&mut env, &pol, 3, ActionMode::Sample(4)).unwrap();
+        let d = batch
+            .to_samples::<f64>(0.99, 1.0, AdvantageNorm::PerStep)
+            .unwrap();
+        let inner = inner_eval(&pol, &d).unwrap();
+        for delta in [1e-5, 1e-4] {
+            let c = AdaptConfig::default();
+            let p = natural_step(&pol, &inner, delta, &c).unwrap();
+            let new = pol.with_params(p.clone()).unwrap();
+            let fwd = new.forward(&d.obs, d.n).unwrap();
+            let kl = crate::policy::mean_kl(&inner.fwd.mu, &inner.fwd.log_std, &fwd);
+            assert!((kl - delta).abs() < 0.05 * delta, "δ {delta}: KL {kl}");
+            let step: f64 = p
+                .iter()
+                .zip(pol.params())
+                .zip(&inner.grad)
+                .map(|((a, b), g)| (a - b) * g)
+                .sum();
+            assert!(step < 0.0, "not a descent step: gᵀΔθ = {step}");
+            let o = pol.log_std_offset();
+            assert_eq!(&p[o..], &pol.params()[o..]);
+        }
+    }
+
     fn small_policy() -> GaussianMlp<f64> {
         let arch = crate::Arch {
             obs_dim: 6,
@@ -708,6 +891,7 @@ mod tests {
         let cfg = AdaptConfig {
             updates: 3,
             trajectories: 4,
+            optimizer: Optimizer::Adam,
             ..AdaptConfig::default()
         };
         let mut pol = meta.clone();
@@ -734,7 +918,9 @@ mod tests {
             let before = pol.clone();
             a.update(&mut pol, &batch).unwrap();
             if k < 2 {
+                // The default reward: distances recomputed from the batch's positions.
                 let d = batch
+                    .with_reward(RewardKind::Distance, ADAPT_REWARD_SCALE_MM)
                     .to_samples::<f64>(0.99, 1.0, AdvantageNorm::Task)
                     .unwrap();
                 let g = inner_eval(&before, &d).unwrap().grad;
@@ -776,6 +962,7 @@ mod tests {
             updates: 12,
             trajectories: 4,
             lr: 3e-2,
+            reward: None,
             ..AdaptConfig::default()
         };
         for keep_best in [true, false] {

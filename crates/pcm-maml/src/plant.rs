@@ -85,7 +85,7 @@ impl Default for FinetuneConfig {
                 trajectories: 10,
                 patience: 3,
                 max_shrinks: 4,
-                ..AdaptConfig::default()
+                ..AdaptConfig::measured_on_plants()
             },
             gain: 1.0,
             eval_episodes: 1,
@@ -95,7 +95,7 @@ impl Default for FinetuneConfig {
                 log_std_start: -2.0,
                 log_std_final: -3.5,
                 log_std_anneal_updates: 15,
-                ..AdaptConfig::default()
+                ..AdaptConfig::measured_on_plants()
             },
         }
     }

@@ -20,6 +20,13 @@ use rand_chacha::ChaCha8Rng;
 pub enum ActionMode {
     /// Sample a ~ N(μ, σ²) with the given seed.
     Sample(u64),
+    /// Antithetic (mirrored) sampling with the given seed: arms 2i and 2i + 1 take opposite
+    /// noise at every step, a_{2i} = μ_{2i} + σ ⊙ ε and a_{2i+1} = μ_{2i+1} − σ ⊙ ε. Each action
+    /// is still distributed as N(μ, σ²), so the policy gradient stays unbiased; the pair's
+    /// shared ε cancels the terms of the return that are even in ε from the estimate (a
+    /// variance reduction, as in antithetic evolution strategies). An odd last arm samples
+    /// on its own.
+    Antithetic(u64),
     /// The mean action μ (deterministic evaluation).
     Mean,
 }
@@ -108,6 +115,20 @@ impl Rollout {
         Some(all)
     }
 
+    /// The same trajectories with every reward recomputed from the measured position after
+    /// the step and the trajectory's target: r_t = `kind`(x_t, x*) at `scale_mm`.
+    pub fn with_reward(&self, kind: pcm_env::RewardKind, scale_mm: f64) -> Rollout {
+        let mut r = self.clone();
+        for (i, rew) in r.rewards.iter_mut().enumerate() {
+            *rew = kind.eval(
+                &self.positions[i],
+                &self.targets[i / self.horizon],
+                scale_mm,
+            );
+        }
+        r
+    }
+
     /// Training samples: discounted returns (γ), the linear baseline fitted on them, GAE(λ)
     /// advantages normalised to zero mean and unit variance.
     pub fn to_samples<T: Float>(
@@ -162,9 +183,10 @@ pub fn rollout<B: BatchDynamics, T: Float>(
     }
     let env_err = MamlError::Env;
     let mut rng = match mode {
-        ActionMode::Sample(s) => Some(ChaCha8Rng::seed_from_u64(s)),
+        ActionMode::Sample(s) | ActionMode::Antithetic(s) => Some(ChaCha8Rng::seed_from_u64(s)),
         ActionMode::Mean => None,
     };
+    let mirrored = matches!(mode, ActionMode::Antithetic(_));
     let mut ob = vec![0.0; nb * d];
     let mut rew = vec![0.0; nb];
     env.reset_all(Some(env_seed), &mut ob).map_err(env_err)?;
@@ -187,10 +209,19 @@ pub fn rollout<B: BatchDynamics, T: Float>(
             *o = T::from_f64(x);
         }
         let fwd = pol.forward(&obs_t, nb)?;
-        let a_t = match rng.as_mut() {
+        let mut a_t = match rng.as_mut() {
             Some(r) => pol.sample(&fwd, r),
             None => fwd.mu.clone(),
         };
+        if mirrored {
+            // a_{2i+1} = μ_{2i+1} − (a_{2i} − μ_{2i}): the pair's noise σ ⊙ ε, negated.
+            for pair in 0..nb / 2 {
+                let (e, o) = (2 * pair * k, (2 * pair + 1) * k);
+                for j in 0..k {
+                    a_t[o + j] = fwd.mu[o + j] - (a_t[e + j] - fwd.mu[e + j]);
+                }
+            }
+        }
         for (a, &x) in act.iter_mut().zip(&a_t) {
             *a = x.to_f64();
         }
@@ -246,5 +277,94 @@ mod tests {
             assert_eq!(all.final_error(k), p.final_error(0));
         }
         assert!(Rollout::concat(&[]).is_none());
+    }
+
+    #[test]
+    fn recomputed_rewards_match_the_environment() {
+        // With the environment's own kind and scale, `with_reward` gives back its rewards
+        // exactly; with the distance kind, −‖x_t − x*‖/scale of the stored positions.
+        let pol = GaussianMlp::<f64>::init(
+            crate::Arch {
+                obs_dim: 6,
+                hidden: vec![8],
+                act_dim: 6,
+            },
+            -1.0,
+            2,
+        )
+        .unwrap();
+        let targets = [pcm_env::PAPER_TASK_1, pcm_env::PAPER_TASK_2];
+        let mut env = VecEnv::new(
+            ParBatch::new(Twin::default(), 2),
+            Default::default(),
+            &targets,
+        )
+        .unwrap();
+        let r = rollout(&mut env, &pol, 1, ActionMode::Sample(2)).unwrap();
+        let scale = env.config().reward_scale_mm;
+        let same = r.with_reward(env.config().reward, scale);
+        assert_eq!(same.rewards, r.rewards);
+        let d = r.with_reward(pcm_env::RewardKind::Distance, scale);
+        for (i, &rew) in d.rewards.iter().enumerate() {
+            let (x, t) = (r.positions[i], r.targets[i / r.horizon]);
+            let dist =
+                ((x[0] - t[0]).powi(2) + (x[1] - t[1]).powi(2) + (x[2] - t[2]).powi(2)).sqrt();
+            assert!((rew + dist / scale).abs() < 1e-12, "{i}: {rew} vs {dist}");
+        }
+        assert_ne!(d.rewards, r.rewards);
+    }
+
+    #[test]
+    fn antithetic_pairs_take_opposite_noise() {
+        let pol = GaussianMlp::<f64>::init(
+            crate::Arch {
+                obs_dim: 6,
+                hidden: vec![8],
+                act_dim: 6,
+            },
+            -1.0,
+            5,
+        )
+        .unwrap();
+        let n = 5;
+        let mut env = VecEnv::new(
+            ParBatch::new(Twin::default(), n),
+            Default::default(),
+            &vec![pcm_env::PAPER_TASK_1; n],
+        )
+        .unwrap();
+        let r = rollout(&mut env, &pol, 7, ActionMode::Antithetic(9)).unwrap();
+        let (h, k) = (r.horizon, r.act_dim);
+        let mut differs = false;
+        for t in 0..h {
+            let mu = |b: usize| {
+                let row = b * h + t;
+                let f = pol.forward(&r.obs[row * 6..(row + 1) * 6], 1).unwrap();
+                f.mu
+            };
+            for pair in 0..n / 2 {
+                let (e, o) = (2 * pair, 2 * pair + 1);
+                let (me, mo) = (mu(e), mu(o));
+                for j in 0..k {
+                    let ne = r.actions[(e * h + t) * k + j] - me[j];
+                    let no = r.actions[(o * h + t) * k + j] - mo[j];
+                    assert!(
+                        (ne + no).abs() < 1e-12,
+                        "t {t} pair {pair} dim {j}: {ne} {no}"
+                    );
+                    differs |= ne.abs() > 1e-3;
+                }
+            }
+        }
+        assert!(differs, "no exploration noise at all");
+        // The odd last arm samples on its own, and plain sampling is not mirrored.
+        let s = rollout(&mut env, &pol, 7, ActionMode::Sample(9)).unwrap();
+        let first = |x: &Rollout, b: usize| x.actions[(b * h) * k];
+        assert_eq!(
+            first(&s, 0),
+            first(&r, 0),
+            "arm 0 draws the same noise in both modes"
+        );
+        assert_ne!(first(&s, 1), first(&r, 1));
     }
 }
