@@ -86,16 +86,23 @@ fn adaptation(c: &mut Criterion) {
         })
     });
     let sur = Surrogate::new(SurrogateModel::untrained(Variant::Narx, 200, 1));
-    g.bench_function("lstm_surrogate", |b| {
-        b.iter(|| {
-            pool.install(|| {
-                let mut pol = init.clone();
-                let mut env = VecEnv::new(sur.batch(20), env_cfg, &[PAPER_TASK_1; 20]).unwrap();
-                let mut ev = VecEnv::new(sur.batch(1), env_cfg, &[PAPER_TASK_1]).unwrap();
-                black_box(adapt(&mut pol, &mut env, &mut ev, &cfg, |_| {}).unwrap())
+    // The default (natural-gradient) updates, and the paper's Adam for the ratio.
+    let adam = AdaptConfig {
+        optimizer: pcm_maml::Optimizer::Adam,
+        ..cfg.clone()
+    };
+    for (name, cfg) in [("lstm_surrogate", &cfg), ("lstm_surrogate_adam", &adam)] {
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                pool.install(|| {
+                    let mut pol = init.clone();
+                    let mut env = VecEnv::new(sur.batch(20), env_cfg, &[PAPER_TASK_1; 20]).unwrap();
+                    let mut ev = VecEnv::new(sur.batch(1), env_cfg, &[PAPER_TASK_1]).unwrap();
+                    black_box(adapt(&mut pol, &mut env, &mut ev, cfg, |_| {}).unwrap())
+                })
             })
-        })
-    });
+        });
+    }
     g.finish();
 }
 

@@ -773,6 +773,8 @@ mod tests {
             log_std_start: -1.0,
             log_std_final: -3.0,
             log_std_anneal_updates: 2,
+            // Adam's steps of ≈ η bound how far the learned log-std can move.
+            optimizer: Optimizer::Adam,
             ..AdaptConfig::default()
         };
         assert_eq!(cfg.log_std_at(0), -1.0);
