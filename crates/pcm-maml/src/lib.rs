@@ -42,7 +42,7 @@ pub use adapt::{
 pub use error::MamlError;
 pub use inner::{InnerMeta, InnerUpdate};
 pub use meta::{trpo_step, MetaProblem, MetaTask, Samples, StepReport, TrpoConfig};
-pub use policy::{mean_kl, Arch, Backward, Forward, GaussianMlp, RForward};
+pub use policy::{mean_kl, Arch, Backward, Forward, GaussianMlp, ProductScratch, RForward};
 pub use returns::AdvantageNorm;
 pub use rollout::{rollout, ActionMode, Rollout};
 pub use trainer::{run_training, IterationMetrics, MamlConfig, Trainer};

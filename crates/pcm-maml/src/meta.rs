@@ -17,12 +17,13 @@
 
 use crate::cg::conjugate_gradient;
 use crate::inner::InnerUpdate;
-use crate::policy::{mean_kl, Backward, Forward, GaussianMlp};
+use crate::policy::{mean_kl, Backward, Forward, GaussianMlp, ProductScratch};
 use crate::returns::AdvantageNorm;
 use crate::MamlError;
 use pcm_num::Float;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::sync::Mutex;
 
 /// One task's samples, flattened over trajectories and steps (N rows).
 #[derive(Debug, Clone)]
@@ -236,6 +237,36 @@ pub struct MetaProblem<'a, T> {
     tasks: &'a [MetaTask<T>],
     cfg: &'a TrpoConfig,
     states: Vec<TaskState<T>>,
+    /// One set of work buffers per task, reused by every product (CG calls them 11 times).
+    scratch: Vec<Mutex<TaskScratch<T>>>,
+}
+
+/// A task's work buffers for the tangent, the Fisher product and the adjoint.
+struct TaskScratch<T> {
+    prod: ProductScratch<T>,
+    /// H_k times a vector.
+    hv: Vec<T>,
+    /// The tangent δθ_k.
+    tangent: Vec<T>,
+    /// F_i δθ_K.
+    fu: Vec<T>,
+    /// α_k ⊙ μ of the adjoint.
+    al: Vec<T>,
+    /// The adjoint's result (∂/∂θ, ∂/∂α_0 … ∂/∂α_{K−1}).
+    out: Vec<T>,
+}
+
+impl<T> Default for TaskScratch<T> {
+    fn default() -> Self {
+        Self {
+            prod: ProductScratch::default(),
+            hv: Vec::new(),
+            tangent: Vec::new(),
+            fu: Vec::new(),
+            al: Vec::new(),
+            out: Vec::new(),
+        }
+    }
 }
 
 fn outer_surrogate<T: Float>(
@@ -299,12 +330,17 @@ impl<'a, T: Float> MetaProblem<'a, T> {
                 })
             })
             .collect::<Result<Vec<_>, MamlError>>()?;
+        let scratch = states
+            .iter()
+            .map(|_| Mutex::new(TaskScratch::default()))
+            .collect();
         Ok(Self {
             pol,
             update,
             tasks,
             cfg,
             states,
+            scratch,
         })
     }
 
@@ -357,72 +393,97 @@ impl<'a, T: Float> MetaProblem<'a, T> {
         self.states.iter().map(|s| &s.adapted).collect()
     }
 
-    fn hvp(&self, st: &StepState<T>, d: &Samples<T>, v: &[T]) -> Result<Vec<T>, MamlError> {
-        st.pol
-            .weighted_nll_hvp(&st.eval.fwd, &st.eval.back, &d.actions, &st.eval.w, v)
+    /// H_k v into `out` (the step's inner loss at θ_k on D_k).
+    fn hvp_into(
+        st: &StepState<T>,
+        d: &Samples<T>,
+        v: &[T],
+        prod: &mut ProductScratch<T>,
+        out: &mut Vec<T>,
+    ) -> Result<(), MamlError> {
+        out.resize(v.len(), T::ZERO);
+        st.pol.weighted_nll_hvp_into(
+            &st.eval.fwd,
+            &st.eval.back,
+            &d.actions,
+            &st.eval.w,
+            v,
+            prod,
+            out,
+        )
     }
 
-    /// Jᵀ λ for task `s`: from λ_K = `lam` back to (∂/∂θ, ∂/∂α_0 … ∂/∂α_{K−1}) (without the
-    /// H_k terms unless `second_order`).
+    /// Jᵀ λ for task `s` into `ws.out`: from λ_K = `lam` back to (∂/∂θ, ∂/∂α_0 … ∂/∂α_{K−1})
+    /// (without the H_k terms unless `second_order`).
     fn adjoint(
         &self,
         s: &TaskState<T>,
         task: &MetaTask<T>,
         lam: &[T],
         second_order: bool,
-    ) -> Result<Vec<T>, MamlError> {
+        ws: &mut TaskScratch<T>,
+    ) -> Result<(), MamlError> {
         let p = self.pol.n_params();
         let k_steps = self.update.steps();
-        let mut d_alpha = if self.cfg.meta_sgd {
-            vec![T::ZERO; k_steps * p]
-        } else {
-            Vec::new()
-        };
-        let mut lam = lam.to_vec();
+        let TaskScratch {
+            prod, hv, al, out, ..
+        } = ws;
+        out.clear();
+        out.extend_from_slice(lam);
+        if self.cfg.meta_sgd {
+            out.resize(p * (1 + k_steps), T::ZERO);
+        }
+        let (lam, d_alpha) = out.split_at_mut(p);
         for k in (0..k_steps).rev() {
-            self.update.mask(self.pol, &mut lam);
+            self.update.mask(self.pol, lam);
             let st = &s.steps[k];
             let a = self.update.alpha(k);
             if self.cfg.meta_sgd {
                 for ((o, &g), &l) in d_alpha[k * p..(k + 1) * p]
                     .iter_mut()
                     .zip(&st.eval.grad)
-                    .zip(&lam)
+                    .zip(lam.iter())
                 {
                     *o = -g * l;
                 }
             }
             if second_order {
-                let al: Vec<T> = a.iter().zip(&lam).map(|(&a, &l)| a * l).collect();
-                let hv = self.hvp(st, &task.inner[k], &al)?;
-                for (l, h) in lam.iter_mut().zip(hv) {
+                al.clear();
+                al.extend(a.iter().zip(lam.iter()).map(|(&a, &l)| a * l));
+                Self::hvp_into(st, &task.inner[k], al, prod, hv)?;
+                for (l, &h) in lam.iter_mut().zip(hv.iter()) {
                     *l -= h;
                 }
             }
         }
-        self.update.mask(self.pol, &mut lam);
-        lam.extend(d_alpha);
-        Ok(lam)
+        self.update.mask(self.pol, lam);
+        Ok(())
     }
 
-    /// J v for task `s`: the change δθ_K of the adapted parameters along v = (v_θ, v_α)
-    /// (without the H_k terms unless `second_order`).
+    /// J v for task `s` into `ws.tangent`: the change δθ_K of the adapted parameters along
+    /// v = (v_θ, v_α) (without the H_k terms unless `second_order`).
     fn tangent(
         &self,
         s: &TaskState<T>,
         task: &MetaTask<T>,
         v: &[T],
         second_order: bool,
-    ) -> Result<Vec<T>, MamlError> {
+        ws: &mut TaskScratch<T>,
+    ) -> Result<(), MamlError> {
         let p = self.pol.n_params();
-        let mut d = v[..p].to_vec();
-        self.update.mask(self.pol, &mut d);
+        let TaskScratch {
+            prod, hv, tangent, ..
+        } = ws;
+        let d = tangent;
+        d.clear();
+        d.extend_from_slice(&v[..p]);
+        self.update.mask(self.pol, d);
         for (k, st) in s.steps.iter().enumerate() {
             let a = self.update.alpha(k);
             // H_k δθ_k is taken before δθ_k is updated in place.
             if second_order {
-                let hv = self.hvp(st, &task.inner[k], &d)?;
-                for ((n, &a), h) in d.iter_mut().zip(a).zip(hv) {
+                Self::hvp_into(st, &task.inner[k], d, prod, hv)?;
+                for ((n, &a), &h) in d.iter_mut().zip(a).zip(hv.iter()) {
                     *n -= a * h;
                 }
             }
@@ -435,20 +496,39 @@ impl<'a, T: Float> MetaProblem<'a, T> {
                     *n -= g * va;
                 }
             }
-            self.update.mask(self.pol, &mut d);
+            self.update.mask(self.pol, d);
         }
-        Ok(d)
+        Ok(())
+    }
+
+    /// The mean over tasks of the scratch results `out`, in task order (the same sum whatever
+    /// the number of threads).
+    fn mean_of_scratch(&self) -> Vec<T> {
+        let mut out = vec![T::ZERO; self.n_meta()];
+        for ws in &self.scratch {
+            let ws = ws.lock().unwrap_or_else(|e| e.into_inner());
+            for (o, &x) in out.iter_mut().zip(&ws.out) {
+                *o += x;
+            }
+        }
+        let inv = T::ONE / T::from_f64(self.scratch.len().max(1) as f64);
+        for o in &mut out {
+            *o *= inv;
+        }
+        out
     }
 
     /// Meta-gradient g = (1/n) Σ_i J_iᵀ ∇L_out,i (first order: the H_k terms dropped).
     pub fn gradient(&self) -> Result<Vec<T>, MamlError> {
-        let parts = self
-            .states
+        self.states
             .par_iter()
             .zip(self.tasks.par_iter())
-            .map(|(s, task)| self.adjoint(s, task, &s.outer_grad, !self.cfg.first_order))
-            .collect::<Result<Vec<_>, MamlError>>()?;
-        Ok(mean_of(parts, self.n_meta()))
+            .zip(self.scratch.par_iter())
+            .try_for_each(|((s, task), ws)| {
+                let mut ws = ws.lock().unwrap_or_else(|e| e.into_inner());
+                self.adjoint(s, task, &s.outer_grad, !self.cfg.first_order, &mut ws)
+            })?;
+        Ok(self.mean_of_scratch())
     }
 
     /// Meta-Fisher product F v = (1/n) Σ_i J_iᵀ F_i J_i v + damping·v (J_i first order with
@@ -461,18 +541,25 @@ impl<'a, T: Float> MetaProblem<'a, T> {
                 got: v.len(),
             });
         }
-        let parts = self
-            .states
+        let so = !(self.cfg.first_order || self.cfg.first_order_fisher);
+        self.states
             .par_iter()
             .zip(self.tasks.par_iter())
-            .map(|(s, task)| {
-                let so = !(self.cfg.first_order || self.cfg.first_order_fisher);
-                let u = self.tangent(s, task, v, so)?;
-                let fu = s.adapted.fisher_vp(&s.out_fwd, &u)?;
-                self.adjoint(s, task, &fu, so)
-            })
-            .collect::<Result<Vec<_>, MamlError>>()?;
-        let mut out = mean_of(parts, self.n_meta());
+            .zip(self.scratch.par_iter())
+            .try_for_each(|((s, task), ws)| {
+                let mut ws = ws.lock().unwrap_or_else(|e| e.into_inner());
+                self.tangent(s, task, v, so, &mut ws)?;
+                let TaskScratch {
+                    prod, tangent, fu, ..
+                } = &mut *ws;
+                fu.resize(tangent.len(), T::ZERO);
+                s.adapted.fisher_vp_into(&s.out_fwd, tangent, prod, fu)?;
+                let fu = std::mem::take(fu);
+                let r = self.adjoint(s, task, &fu, so, &mut ws);
+                ws.fu = fu;
+                r
+            })?;
+        let mut out = self.mean_of_scratch();
         let d = T::from_f64(self.cfg.cg_damping);
         for (o, &x) in out.iter_mut().zip(v) {
             *o += d * x;
@@ -521,21 +608,6 @@ impl<'a, T: Float> MetaProblem<'a, T> {
             parts.iter().map(|p| p.1).sum::<f64>() / n,
         ))
     }
-}
-
-fn mean_of<T: Float>(parts: Vec<Vec<T>>, len: usize) -> Vec<T> {
-    let mut out = vec![T::ZERO; len];
-    let n = parts.len().max(1);
-    for p in &parts {
-        for (o, &x) in out.iter_mut().zip(p) {
-            *o += x;
-        }
-    }
-    let inv = T::ONE / T::from_f64(n as f64);
-    for o in &mut out {
-        *o *= inv;
-    }
-    out
 }
 
 /// What one TRPO outer step did.

@@ -146,6 +146,38 @@ pub struct RForward<T> {
     pub r_mu: Vec<T>,
 }
 
+impl<T> Default for RForward<T> {
+    fn default() -> Self {
+        Self {
+            r_hidden: Vec::new(),
+            r_mu: Vec::new(),
+        }
+    }
+}
+
+/// Reusable work buffers of the products [`GaussianMlp::weighted_nll_hvp_into`] and
+/// [`GaussianMlp::fisher_vp_into`]: the R-forward activations and the (R-)errors of one layer
+/// and the next. Conjugate gradients call these products many times at the same sizes; with
+/// one scratch per caller nothing is allocated after the first call (a fresh buffer of this
+/// size costs page faults on every call). The results do not depend on the scratch's
+/// previous contents.
+#[derive(Debug, Clone)]
+pub struct ProductScratch<T> {
+    rf: RForward<T>,
+    rd: Vec<T>,
+    re: Vec<T>,
+}
+
+impl<T> Default for ProductScratch<T> {
+    fn default() -> Self {
+        Self {
+            rf: RForward::default(),
+            rd: Vec::new(),
+            re: Vec::new(),
+        }
+    }
+}
+
 fn colsum_add<T: Float>(m: &[T], cols: usize, out: &mut [T]) {
     for row in m.chunks_exact(cols) {
         for (o, &v) in out.iter_mut().zip(row) {
@@ -473,6 +505,40 @@ impl<T: Float> GaussianMlp<T> {
         Backward { deltas, errors }
     }
 
+    /// [`Self::backprop`] without keeping the errors, in the buffers `d` (holding δ_L = ∂L/∂μ
+    /// on entry; overwritten) and `e`: the same gradient, bit for bit.
+    fn backprop_plain(&self, fwd: &Forward<T>, d: &mut Vec<T>, e: &mut Vec<T>, grad: &mut [T]) {
+        let n = fwd.n;
+        for li in (0..self.layers.len()).rev() {
+            let l = self.layers[li];
+            let input = self.input_of(fwd, li);
+            gemm(
+                T::ONE,
+                View::new(d, n, l.n_out).t(),
+                View::new(input, n, l.n_in),
+                T::ONE,
+                ViewMut::new(&mut grad[l.w..l.w + l.n_out * l.n_in], l.n_out, l.n_in),
+                Par::Seq,
+            );
+            colsum_add(d, l.n_out, &mut grad[l.b..l.b + l.n_out]);
+            if li > 0 {
+                e.clear();
+                e.resize(n * l.n_in, T::ZERO);
+                gemm(
+                    T::ONE,
+                    View::new(d, n, l.n_out),
+                    View::new(&self.params[l.w..l.w + l.n_out * l.n_in], l.n_out, l.n_in),
+                    T::ZERO,
+                    ViewMut::new(e, n, l.n_in),
+                    Par::Seq,
+                );
+                let h = &fwd.hidden[li - 1];
+                d.clear();
+                d.extend(e.iter().zip(h).map(|(&ev, &hv)| ev * (T::ONE - hv * hv)));
+            }
+        }
+    }
+
     /// Weighted negative log-likelihood L = −Σ_n w_n log π(a_n|s_n), its gradient, and the
     /// back-propagated errors for [`Self::weighted_nll_hvp`] at the same point.
     ///
@@ -511,15 +577,33 @@ impl<T: Float> GaussianMlp<T> {
     /// R-forward pass: R z_l = h_{l−1} V_lᵀ + R h_{l−1} W_lᵀ + v_{b_l}, R h_l = (1 − h_l²) ⊙ R z_l,
     /// R μ = R z_L (R h_0 = 0: the observations do not depend on θ).
     pub fn r_forward(&self, fwd: &Forward<T>, v: &[T]) -> Result<RForward<T>, MamlError> {
+        let mut rf = RForward::default();
+        self.r_forward_into(fwd, v, &mut rf)?;
+        Ok(rf)
+    }
+
+    /// [`Self::r_forward`] into `rf`, reusing its buffers (the same values, bit for bit).
+    pub fn r_forward_into(
+        &self,
+        fwd: &Forward<T>,
+        v: &[T],
+        rf: &mut RForward<T>,
+    ) -> Result<(), MamlError> {
         self.check_vec(v)?;
         let n = fwd.n;
         let n_layers = self.layers.len();
-        let mut r_hidden: Vec<Vec<T>> = Vec::with_capacity(n_layers - 1);
-        let mut r_mu = Vec::new();
+        rf.r_hidden.resize_with(n_layers - 1, Vec::new);
         for (li, l) in self.layers.iter().enumerate() {
             let input = self.input_of(fwd, li);
             let vb = &v[l.b..l.b + l.n_out];
-            let mut rz: Vec<T> = Vec::with_capacity(n * l.n_out);
+            let (done, rest) = rf.r_hidden.split_at_mut(li.min(n_layers - 1));
+            let rz: &mut Vec<T> = if li + 1 < n_layers {
+                &mut rest[0]
+            } else {
+                &mut rf.r_mu
+            };
+            rz.clear();
+            rz.reserve(n * l.n_out);
             for _ in 0..n {
                 rz.extend_from_slice(vb);
             }
@@ -528,16 +612,16 @@ impl<T: Float> GaussianMlp<T> {
                 View::new(input, n, l.n_in),
                 View::new(&v[l.w..l.w + l.n_in * l.n_out], l.n_out, l.n_in).t(),
                 T::ONE,
-                ViewMut::new(&mut rz, n, l.n_out),
+                ViewMut::new(rz, n, l.n_out),
                 Par::Seq,
             );
             if li > 0 {
                 gemm(
                     T::ONE,
-                    View::new(&r_hidden[li - 1], n, l.n_in),
+                    View::new(&done[li - 1], n, l.n_in),
                     View::new(&self.params[l.w..l.w + l.n_in * l.n_out], l.n_out, l.n_in).t(),
                     T::ONE,
-                    ViewMut::new(&mut rz, n, l.n_out),
+                    ViewMut::new(rz, n, l.n_out),
                     Par::Seq,
                 );
             }
@@ -545,12 +629,9 @@ impl<T: Float> GaussianMlp<T> {
                 for (r, &h) in rz.iter_mut().zip(&fwd.hidden[li]) {
                     *r *= T::ONE - h * h;
                 }
-                r_hidden.push(rz);
-            } else {
-                r_mu = rz;
             }
         }
-        Ok(RForward { r_hidden, r_mu })
+        Ok(())
     }
 
     fn check_vec(&self, v: &[T]) -> Result<(), MamlError> {
@@ -578,8 +659,37 @@ impl<T: Float> GaussianMlp<T> {
         w: &[T],
         v: &[T],
     ) -> Result<Vec<T>, MamlError> {
+        let mut hv = vec![T::ZERO; self.params.len()];
+        self.weighted_nll_hvp_into(
+            fwd,
+            back,
+            actions,
+            w,
+            v,
+            &mut ProductScratch::default(),
+            &mut hv,
+        )?;
+        Ok(hv)
+    }
+
+    /// [`Self::weighted_nll_hvp`] into `hv` (overwritten; the parameter count long), with the
+    /// work buffers of `scratch`: the same values, bit for bit, and no allocation once the
+    /// scratch has grown to the sizes.
+    #[allow(clippy::too_many_arguments)]
+    pub fn weighted_nll_hvp_into(
+        &self,
+        fwd: &Forward<T>,
+        back: &Backward<T>,
+        actions: &[T],
+        w: &[T],
+        v: &[T],
+        scratch: &mut ProductScratch<T>,
+        hv: &mut [T],
+    ) -> Result<(), MamlError> {
         self.check_actions(fwd, actions, Some(w))?;
-        let rf = self.r_forward(fwd, v)?;
+        self.check_vec(hv)?;
+        let ProductScratch { rf, rd, re } = scratch;
+        self.r_forward_into(fwd, v, rf)?;
         let n = fwd.n;
         let k = self.arch.act_dim;
         let two = T::from_f64(2.0);
@@ -592,8 +702,9 @@ impl<T: Float> GaussianMlp<T> {
                 }
             })
             .collect();
-        let mut hv = vec![T::ZERO; self.params.len()];
-        let mut rd = vec![T::ZERO; n * k];
+        hv.fill(T::ZERO);
+        rd.clear();
+        rd.resize(n * k, T::ZERO);
         let mut h_ls = vec![T::ZERO; k];
         for s in 0..n {
             for j in 0..k {
@@ -616,7 +727,7 @@ impl<T: Float> GaussianMlp<T> {
             let gw = &mut hv[l.w..l.w + l.n_out * l.n_in];
             gemm(
                 T::ONE,
-                View::new(&rd, n, l.n_out).t(),
+                View::new(rd, n, l.n_out).t(),
                 View::new(input, n, l.n_in),
                 T::ONE,
                 ViewMut::new(gw, l.n_out, l.n_in),
@@ -632,15 +743,16 @@ impl<T: Float> GaussianMlp<T> {
                     Par::Seq,
                 );
             }
-            colsum_add(&rd, l.n_out, &mut hv[l.b..l.b + l.n_out]);
+            colsum_add(rd, l.n_out, &mut hv[l.b..l.b + l.n_out]);
             if li > 0 {
-                let mut re = vec![T::ZERO; n * l.n_in];
+                re.clear();
+                re.resize(n * l.n_in, T::ZERO);
                 gemm(
                     T::ONE,
-                    View::new(&rd, n, l.n_out),
+                    View::new(rd, n, l.n_out),
                     View::new(&self.params[l.w..l.w + l.n_out * l.n_in], l.n_out, l.n_in),
                     T::ZERO,
-                    ViewMut::new(&mut re, n, l.n_in),
+                    ViewMut::new(re, n, l.n_in),
                     Par::Seq,
                 );
                 gemm(
@@ -648,47 +760,65 @@ impl<T: Float> GaussianMlp<T> {
                     View::new(d, n, l.n_out),
                     View::new(&v[l.w..l.w + l.n_out * l.n_in], l.n_out, l.n_in),
                     T::ONE,
-                    ViewMut::new(&mut re, n, l.n_in),
+                    ViewMut::new(re, n, l.n_in),
                     Par::Seq,
                 );
                 let h = &fwd.hidden[li - 1];
                 let rh = &rf.r_hidden[li - 1];
                 let e = &back.errors[li - 1];
-                rd = re
-                    .iter()
-                    .zip(h)
-                    .zip(rh)
-                    .zip(e)
-                    .map(|(((&rev, &hv_), &rhv), &ev)| {
-                        rev * (T::ONE - hv_ * hv_) - two * ev * hv_ * rhv
-                    })
-                    .collect();
+                rd.clear();
+                rd.extend(
+                    re.iter()
+                        .zip(h)
+                        .zip(rh)
+                        .zip(e)
+                        .map(|(((&rev, &hv_), &rhv), &ev)| {
+                            rev * (T::ONE - hv_ * hv_) - two * ev * hv_ * rhv
+                        }),
+                );
             }
         }
-        Ok(hv)
+        Ok(())
     }
 
     /// Fisher-vector product of the mean KL at the current point,
     /// F v = (1/N) Σ_n J_nᵀ diag(1/σ²) J_n v + 2 v_ℓ: R-forward to R μ, output error R μ/(N σ²),
     /// plain backprop (no curvature terms), plus 2 v_ℓ on the (unclamped) log-std.
     pub fn fisher_vp(&self, fwd: &Forward<T>, v: &[T]) -> Result<Vec<T>, MamlError> {
-        let rf = self.r_forward(fwd, v)?;
+        let mut fv = vec![T::ZERO; self.params.len()];
+        self.fisher_vp_into(fwd, v, &mut ProductScratch::default(), &mut fv)?;
+        Ok(fv)
+    }
+
+    /// [`Self::fisher_vp`] into `fv` (overwritten; the parameter count long), with the work
+    /// buffers of `scratch`: the same values, bit for bit.
+    pub fn fisher_vp_into(
+        &self,
+        fwd: &Forward<T>,
+        v: &[T],
+        scratch: &mut ProductScratch<T>,
+        fv: &mut [T],
+    ) -> Result<(), MamlError> {
+        self.check_vec(fv)?;
+        let ProductScratch { rf, rd, re } = scratch;
+        self.r_forward_into(fwd, v, rf)?;
         let k = self.arch.act_dim;
         let inv_n = T::ONE / T::from_f64(fwd.n.max(1) as f64);
-        let e_out: Vec<T> = rf
-            .r_mu
-            .iter()
-            .enumerate()
-            .map(|(i, &r)| r * fwd.inv_var[i % k] * inv_n)
-            .collect();
-        let mut fv = vec![T::ZERO; self.params.len()];
-        self.backprop(fwd, e_out, &mut fv, false);
+        rd.clear();
+        rd.extend(
+            rf.r_mu
+                .iter()
+                .enumerate()
+                .map(|(i, &r)| r * fwd.inv_var[i % k] * inv_n),
+        );
+        fv.fill(T::ZERO);
+        self.backprop_plain(fwd, rd, re, fv);
         for j in 0..k {
             if fwd.log_std_active[j] {
                 fv[self.log_std + j] = T::from_f64(2.0) * v[self.log_std + j];
             }
         }
-        Ok(fv)
+        Ok(())
     }
 }
 

@@ -342,3 +342,33 @@ fn a_first_order_fisher_keeps_the_second_order_gradient() {
     // And the two Fisher products differ, so the flag is not a no-op.
     assert!(rel_err(&so.fisher_vp(&v).unwrap(), &fo.fisher_vp(&v).unwrap()) > 1e-3);
 }
+
+#[test]
+fn products_reusing_the_task_buffers_do_not_depend_on_earlier_calls() {
+    // The per-task work buffers are reused by every product: a product must not depend on
+    // which products (or gradients) ran before it, nor on the order the tasks ran in.
+    let pol = with_inner(problem(41).pol, 3, true);
+    let data = tasks_k(&pol, 3, 3);
+    let cfg = TrpoConfig {
+        meta_sgd: true,
+        ..TrpoConfig::default()
+    };
+    let prob = MetaProblem::new(&pol, &data, &cfg).unwrap();
+    let n = prob.n_meta();
+    let (v1, v2) = (rand_vec(n, 1), rand_vec(n, 2));
+    let first = prob.fisher_vp(&v1).unwrap();
+    let g = prob.gradient().unwrap();
+    let _ = prob.fisher_vp(&v2).unwrap();
+    assert_eq!(prob.fisher_vp(&v1).unwrap(), first);
+    assert_eq!(prob.gradient().unwrap(), g);
+    // The same on one thread (tasks in order) as on the pool.
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let fresh = MetaProblem::new(&pol, &data, &cfg).unwrap();
+    one.install(|| {
+        assert_eq!(fresh.gradient().unwrap(), g);
+        assert_eq!(fresh.fisher_vp(&v1).unwrap(), first);
+    });
+}

@@ -203,3 +203,66 @@ fn log_std_is_clamped_at_one_micro() {
     let (_, g, _) = p.weighted_nll_grad(&f, &pr.act, &pr.w).unwrap();
     assert_eq!(g[off], 0.0);
 }
+
+#[test]
+fn products_into_a_used_scratch_equal_fresh_ones_bit_for_bit() {
+    // One scratch, used first on a network of other widths and another N, then on `pr`;
+    // outputs pre-filled with NaN: every entry must be written, and equal the fresh call's.
+    let pr = problem(21);
+    let other = {
+        let arch = Arch {
+            obs_dim: 3,
+            hidden: vec![9, 2, 6],
+            act_dim: 2,
+        };
+        let pol = GaussianMlp::<f64>::init(arch, 0.2, 5).unwrap();
+        let n = 11;
+        let obs = rand_vec(n * 3, 6);
+        let act = rand_vec(n * 2, 7);
+        let w = rand_vec(n, 8);
+        (pol, obs, act, w, n)
+    };
+    let mut scratch = ProductScratch::default();
+    let (op, oo, oa, ow, on) = &other;
+    let ofwd = op.forward(oo, *on).unwrap();
+    let (_, _, oback) = op.weighted_nll_grad(&ofwd, oa, ow).unwrap();
+    let ov = rand_vec(op.n_params(), 9);
+    let mut junk = vec![f64::NAN; op.n_params()];
+    op.weighted_nll_hvp_into(&ofwd, &oback, oa, ow, &ov, &mut scratch, &mut junk)
+        .unwrap();
+    op.fisher_vp_into(&ofwd, &ov, &mut scratch, &mut junk)
+        .unwrap();
+
+    let fwd = pr.pol.forward(&pr.obs, pr.n).unwrap();
+    let (_, _, back) = pr.pol.weighted_nll_grad(&fwd, &pr.act, &pr.w).unwrap();
+    for seed in [30, 31] {
+        let v = rand_vec(pr.pol.n_params(), seed);
+        let mut hv = vec![f64::NAN; v.len()];
+        pr.pol
+            .weighted_nll_hvp_into(&fwd, &back, &pr.act, &pr.w, &v, &mut scratch, &mut hv)
+            .unwrap();
+        let fresh = pr
+            .pol
+            .weighted_nll_hvp(&fwd, &back, &pr.act, &pr.w, &v)
+            .unwrap();
+        assert_eq!(hv, fresh);
+        let mut fv = vec![f64::NAN; v.len()];
+        pr.pol
+            .fisher_vp_into(&fwd, &v, &mut scratch, &mut fv)
+            .unwrap();
+        assert_eq!(fv, pr.pol.fisher_vp(&fwd, &v).unwrap());
+        let mut rf = RForward::default();
+        op.r_forward_into(&ofwd, &ov, &mut rf).unwrap();
+        pr.pol.r_forward_into(&fwd, &v, &mut rf).unwrap();
+        let fresh_rf = pr.pol.r_forward(&fwd, &v).unwrap();
+        assert_eq!(rf.r_mu, fresh_rf.r_mu);
+        assert_eq!(rf.r_hidden, fresh_rf.r_hidden);
+    }
+    // Wrong output lengths are shape errors, not panics.
+    let v = rand_vec(pr.pol.n_params(), 32);
+    let mut short = vec![0.0; v.len() - 1];
+    assert!(pr
+        .pol
+        .fisher_vp_into(&fwd, &v, &mut scratch, &mut short)
+        .is_err());
+}
