@@ -2,7 +2,7 @@
 //! near the machine's limit", bench/results/perf.md).
 //!
 //! ```text
-//! cargo run --release -p pcm-maml --example meta_profile -- [dynamics=twin|SURROGATE_DIR] [iterations=4] [split=1]
+//! cargo run --release -p pcm-maml --example meta_profile -- [dynamics=twin|SURROGATE_DIR] [iterations=4] [split=1] [reps=3] [fvp_only=0]
 //! ```
 //!
 //! First `iterations` whole meta-iterations through [`Trainer::iterate`] (the first one is
@@ -11,7 +11,8 @@
 //! gradients and the baseline fits, replayed here with the trainer's seeds; then
 //! `MetaProblem::new`, the meta-gradient, one meta-Fisher product, one line-search
 //! evaluation, each repeated and timed, and the single-task operations (H·v, F·v, forward,
-//! backward at N = 200) on one thread.
+//! backward at N = 200) on one thread. `fvp_only=R` stops after the rollouts and runs R
+//! meta-Fisher products alone (for `perf record`).
 
 use pcm_env::{DynamicsSource, Task};
 use pcm_maml::meta::inner_eval;
@@ -43,8 +44,21 @@ fn loadavg() -> String {
         .unwrap_or_default()
 }
 
-/// Median wall time of `reps` calls of `f`, s.
+/// CPU time of this process so far (all threads, user + system), s, from /proc/self/stat
+/// (clock ticks of 10 ms): on a loaded machine a steadier measure of work than wall time.
+fn cpu() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let rest = s.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let tick = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
+    // Fields 14 and 15 (utime, stime) are the 12th and 13th after the command name.
+    (tick(11) + tick(12)) / 100.0
+}
+
+/// Median wall time of `reps` calls of `f`, s (and the mean CPU time per call beside it, in
+/// the static below).
 fn time<R>(reps: usize, mut f: impl FnMut() -> R) -> f64 {
+    let c0 = cpu();
     let mut t: Vec<f64> = (0..reps)
         .map(|_| {
             let t0 = Instant::now();
@@ -52,7 +66,17 @@ fn time<R>(reps: usize, mut f: impl FnMut() -> R) -> f64 {
             t0.elapsed().as_secs_f64()
         })
         .collect();
+    LAST_CPU.with(|c| c.set((cpu() - c0) / reps as f64));
     median(&mut t)
+}
+
+thread_local! {
+    static LAST_CPU: std::cell::Cell<f64> = const { std::cell::Cell::new(0.0) };
+}
+
+/// The CPU time per call of the last [`time`], s.
+fn last_cpu() -> f64 {
+    LAST_CPU.with(|c| c.get())
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -79,11 +103,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         rayon::current_num_threads(),
         loadavg()
     );
-    let (mut roll, mut trpo, mut total) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut roll, mut trpo, mut total, mut cpus) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for i in 0..iters {
+        let c0 = cpu();
         let m = tr.iterate()?;
+        let c = cpu() - c0;
         println!(
-            "iteration {i}: rollouts {:.3} s, trpo {:.3} s (cg {} it, ls {}), total {:.3} s, post {:.3}, load {}",
+            "iteration {i}: rollouts {:.3} s, trpo {:.3} s (cg {} it, ls {}), total {:.3} s, \
+             CPU {c:.2} s, post {:.3}, load {}",
             m.rollout_s,
             m.trpo_s,
             m.step.cg_iterations,
@@ -96,14 +124,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             roll.push(m.rollout_s);
             trpo.push(m.trpo_s);
             total.push(m.time_s);
+            cpus.push(c);
         }
     }
     println!(
-        "median over {} iterations: rollouts {:.3} s, trpo {:.3} s, total {:.3} s",
+        "median over {} iterations: rollouts {:.3} s, trpo {:.3} s, total {:.3} s, CPU {:.2} s",
         total.len(),
         median(&mut roll),
         median(&mut trpo),
-        median(&mut total)
+        median(&mut total),
+        median(&mut cpus)
     );
     if !split {
         return Ok(());
@@ -111,9 +141,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // The rollouts of one iteration, phase by phase (the trainer's loop, with timers).
     let it = tr.iteration() as u64;
-    let tasks: Vec<Task> = cfg
-        .tasks
-        .sample(backend.workspace(), cfg.meta_batch, derive_seed(cfg.seed, &[it, u64::MAX]))?;
+    let tasks: Vec<Task> = cfg.tasks.sample(
+        backend.workspace(),
+        cfg.meta_batch,
+        derive_seed(cfg.seed, &[it, u64::MAX]),
+    )?;
     let pol = tr.policy().clone();
     let update = pol.inner().expect("a meta-policy").clone();
     let k_steps = update.steps();
@@ -121,6 +153,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (mut t_samples, mut t_grad) = (0.0, 0.0);
     let mut data = Vec::new();
     let t_all = Instant::now();
+    let c_all = cpu();
     for (i, task) in tasks.iter().enumerate() {
         let mut env = pcm_env::VecEnv::new(
             backend.batch(cfg.trajectories)?,
@@ -131,7 +164,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut cur = pol.clone();
         update.prepare(0, &mut cur);
         let mut inner = Vec::new();
-        for k in 0..=k_steps {
+        for (k, t_k) in t_phase.iter_mut().enumerate() {
             let t0 = Instant::now();
             let r = rollout(
                 &mut env,
@@ -139,7 +172,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 derive_seed(cfg.seed, &[it, i, 2 * k as u64]),
                 ActionMode::Sample(derive_seed(cfg.seed, &[it, i, 2 * k as u64 + 1])),
             )?;
-            t_phase[k] += t0.elapsed().as_secs_f64();
+            *t_k += t0.elapsed().as_secs_f64();
             let t0 = Instant::now();
             let norm = if k < k_steps {
                 update.advantage_norm()
@@ -161,8 +194,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let seq = t_all.elapsed().as_secs_f64();
     println!(
-        "one iteration's rollouts, sequential on one thread ({} tasks): total {seq:.3} s",
-        tasks.len()
+        "one iteration's rollouts, sequential on one thread ({} tasks): total {seq:.3} s (CPU {:.2} s)",
+        tasks.len(),
+        cpu() - c_all
     );
     for (k, t) in t_phase.iter().enumerate() {
         println!("  rollout phase {k}: {t:.3} s");
@@ -172,12 +206,28 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // The outer step, part by part (all tasks in parallel as in trpo_step).
     let tcfg = cfg.trpo();
-    let reps = 3;
-    let t_new = time(reps, || MetaProblem::new(&pol, &data, &tcfg).map(|p| p.loss()));
+    let reps: usize = get("reps", "3").parse()?;
+    let t_new = time(reps, || {
+        MetaProblem::new(&pol, &data, &tcfg).map(|p| p.loss())
+    });
+    let c_new = last_cpu();
     let prob = MetaProblem::new(&pol, &data, &tcfg)?;
+    let fvp_only: usize = get("fvp_only", "0").parse()?;
+    if fvp_only > 0 {
+        // For `perf record`: nothing but meta-Fisher products from here on.
+        let g = prob.gradient()?;
+        let t = time(fvp_only, || prob.fisher_vp(&g));
+        println!(
+            "{fvp_only} meta-Fisher products: median {t:.4} s, CPU {:.3} s each",
+            last_cpu()
+        );
+        return Ok(());
+    }
     let t_gradient = time(reps, || prob.gradient());
+    let c_gradient = last_cpu();
     let g = prob.gradient()?;
     let t_fvp = time(reps, || prob.fisher_vp(&g));
+    let c_fvp = last_cpu();
     let phi = prob.params();
     let gn = g.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-30);
     let cand: Vec<f32> = phi
@@ -186,17 +236,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(|(&p, &x)| p - 1e-3 * x / gn)
         .collect();
     let t_eval = time(reps, || prob.evaluate(&cand));
+    let c_eval = last_cpu();
     let mut pol2 = pol.clone();
     let t0 = Instant::now();
+    let c0 = cpu();
     let rep = trpo_step(&mut pol2, &data, &tcfg)?;
     let t_step = t0.elapsed().as_secs_f64();
+    let c_step = cpu() - c0;
     println!(
-        "outer step (parallel over tasks), medians of {reps}: MetaProblem::new {t_new:.4} s, \
-         gradient {t_gradient:.4} s, one F·v {t_fvp:.4} s, one line-search trial {t_eval:.4} s"
+        "outer step (parallel over tasks), medians of {reps} (CPU s per call): MetaProblem::new \
+         {t_new:.4} s ({c_new:.3}), gradient {t_gradient:.4} s ({c_gradient:.3}), one F·v \
+         {t_fvp:.4} s ({c_fvp:.3}), one line-search trial {t_eval:.4} s ({c_eval:.3}); \
+         trpo_step CPU {c_step:.2} s"
     );
-    let products = rep.cg_iterations + 1;
+    // One product per CG iteration (sᵀFs comes from CG's residual; before that fix, one more).
+    let products = rep.cg_iterations;
     println!(
-        "trpo_step {t_step:.3} s: cg {} iterations + 1 product for sᵀFs = {products} F·v \
+        "trpo_step {t_step:.3} s: cg {} iterations = {products} F·v \
          ≈ {:.3} s, ls {} trials ≈ {:.3} s; load {}",
         rep.cg_iterations,
         products as f64 * t_fvp,
