@@ -158,6 +158,52 @@ pub trait BatchDynamics: Send {
         commands: &[Pressures],
         positions: &mut [Position],
     ) -> Result<(), DynamicsError>;
+
+    /// Reset every arm b with `mask[b]` as [`BatchDynamics::reset_arm`] with `pressures[b]`
+    /// and `seeds[b]`, writing its measured tip to `positions[b]`; other arms and their rows
+    /// are left alone. All four slices must have length [`BatchDynamics::len`].
+    ///
+    /// The provided method resets the arms one after another, in index order, and stops at the
+    /// first error. A backend may override it to reset them in parallel; every arm must then
+    /// end exactly as this serial loop leaves it, and an error must be the lowest failing
+    /// arm's.
+    fn reset_masked(
+        &mut self,
+        mask: &[bool],
+        pressures: &[Pressures],
+        seeds: &[u64],
+        positions: &mut [Position],
+    ) -> Result<(), DynamicsError> {
+        check_masked(
+            self.len(),
+            mask.len(),
+            pressures.len(),
+            seeds.len(),
+            positions.len(),
+        )?;
+        for (b, m) in mask.iter().enumerate() {
+            if *m {
+                positions[b] = self.reset_arm(b, &pressures[b], seeds[b])?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Check that the four slices of [`BatchDynamics::reset_masked`] have the batch's length.
+pub fn check_masked(
+    len: usize,
+    mask: usize,
+    pressures: usize,
+    seeds: usize,
+    positions: usize,
+) -> Result<(), DynamicsError> {
+    for got in [mask, pressures, seeds, positions] {
+        if got != len {
+            return Err(DynamicsError::BatchSize { expected: len, got });
+        }
+    }
+    Ok(())
 }
 
 /// Check that both slices of a batched call have the batch's length.

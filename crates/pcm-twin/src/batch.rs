@@ -21,8 +21,8 @@
 use crate::lanes::{F64x8, Real, LANES};
 use crate::{measure, tip_of, ArmState, Twin, TwinConfig, TwinConfigError};
 use pcm_core::{
-    check_batch, check_finite, BatchDynamics, Dynamics, DynamicsError, Position, Pressures,
-    N_MUSCLES,
+    check_batch, check_finite, check_masked, BatchDynamics, Dynamics, DynamicsError, Position,
+    Pressures, N_MUSCLES,
 };
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -36,6 +36,23 @@ const PAR_GROUPS: usize = 4;
 struct Group {
     st: ArmState<F64x8>,
     rng: Vec<ChaCha8Rng>,
+}
+
+impl Group {
+    /// Put one arm's state and generator into lane `l`.
+    fn set_lane(&mut self, l: usize, st: &ArmState<f64>, rng: ChaCha8Rng) {
+        for i in 0..N_MUSCLES {
+            self.st.pressure[i].0[l] = st.pressure[i];
+            self.st.prev_command[i].0[l] = st.prev_command[i];
+            self.st.z[i].0[l] = st.z[i];
+        }
+        for sec in 0..2 {
+            for k in 0..3 {
+                self.st.q[sec][k].0[l] = st.q[sec][k];
+            }
+        }
+        self.rng[l] = rng;
+    }
 }
 
 /// B physics twins of one configuration, stepped together: structure-of-arrays state in groups
@@ -100,19 +117,28 @@ impl TwinBatch {
     }
 
     fn set_lane(&mut self, arm: usize, st: &ArmState<f64>, rng: &ChaCha8Rng) {
-        let (g, l) = (arm / LANES, arm % LANES);
-        let group = &mut self.groups[g];
-        for i in 0..N_MUSCLES {
-            group.st.pressure[i].0[l] = st.pressure[i];
-            group.st.prev_command[i].0[l] = st.prev_command[i];
-            group.st.z[i].0[l] = st.z[i];
-        }
-        for sec in 0..2 {
-            for k in 0..3 {
-                group.st.q[sec][k].0[l] = st.q[sec][k];
+        self.groups[arm / LANES].set_lane(arm % LANES, st, rng.clone());
+    }
+
+    /// Reset the arms of one group whose `mask` entry is set (`mask`, `pressures`, `seeds`,
+    /// `out`: that group's rows, ≤ [`LANES`]); the pressures were checked finite.
+    fn reset_group(
+        template: &Twin,
+        group: &mut Group,
+        mask: &[bool],
+        pressures: &[Pressures],
+        seeds: &[u64],
+        out: &mut [Position],
+    ) {
+        for (l, pos) in out.iter_mut().enumerate() {
+            if mask[l] {
+                let (st, rng, p) = template
+                    .settled(&pressures[l], seeds[l])
+                    .expect("pressures checked finite");
+                group.set_lane(l, &st, rng);
+                *pos = p;
             }
         }
-        group.rng[l] = rng.clone();
     }
 
     /// One control period of one group; `cmds` and `out` hold its arms (≤ [`LANES`]). Inlined
@@ -163,11 +189,62 @@ impl BatchDynamics for TwinBatch {
                 len: self.len,
             });
         }
-        let pos = self.template.reset(pressures, seed)?;
-        let (st, rng) = self.template.state();
-        let (st, rng) = (*st, rng.clone());
-        self.set_lane(arm, &st, &rng);
+        let (st, rng, pos) = self.template.settled(pressures, seed)?;
+        self.groups[arm / LANES].set_lane(arm % LANES, &st, rng);
         Ok(pos)
+    }
+
+    /// Reset the masked arms as [`TwinBatch::reset_arm`] does one by one, the groups in
+    /// parallel over rayon when there are more than a few. Non-finite pressures of a masked arm
+    /// are rejected (the lowest such arm's error) before any arm is reset.
+    fn reset_masked(
+        &mut self,
+        mask: &[bool],
+        pressures: &[Pressures],
+        seeds: &[u64],
+        positions: &mut [Position],
+    ) -> Result<(), DynamicsError> {
+        check_masked(
+            self.len,
+            mask.len(),
+            pressures.len(),
+            seeds.len(),
+            positions.len(),
+        )?;
+        for (m, p) in mask.iter().zip(pressures) {
+            if *m {
+                check_finite("initial pressures", p)?;
+            }
+        }
+        let template = &*self.template;
+        type Rows<'a> = (
+            (((&'a mut Group, &'a [bool]), &'a [Pressures]), &'a [u64]),
+            &'a mut [Position],
+        );
+        let reset = |((((g, m), p), s), out): Rows<'_>| {
+            if m.iter().any(|m| *m) {
+                Self::reset_group(template, g, m, p, s, out)
+            }
+        };
+        if self.groups.len() <= PAR_GROUPS {
+            self.groups
+                .iter_mut()
+                .zip(mask.chunks(LANES))
+                .zip(pressures.chunks(LANES))
+                .zip(seeds.chunks(LANES))
+                .zip(positions.chunks_mut(LANES))
+                .for_each(reset);
+        } else {
+            self.groups
+                .par_iter_mut()
+                .zip(mask.par_chunks(LANES))
+                .zip(pressures.par_chunks(LANES))
+                .zip(seeds.par_chunks(LANES))
+                .zip(positions.par_chunks_mut(LANES))
+                .with_min_len(PAR_GROUPS)
+                .for_each(reset);
+        }
+        Ok(())
     }
 
     /// Step every arm. A command with NaN or ±∞ is rejected as [`Twin::step`] rejects it (the

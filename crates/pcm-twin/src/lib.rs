@@ -592,6 +592,39 @@ impl Twin {
         p.map(|v| v.clamp(0.0, self.cfg.p_max_kpa))
     }
 
+    /// What [`Dynamics::reset`] to `pressures` with `seed` sets — the state, the noise
+    /// generator after the first measurement, and that measurement — without touching `self`
+    /// (the result depends on the configuration alone), so [`TwinBatch`] can reset arms on
+    /// several threads from one template.
+    pub(crate) fn settled(
+        &self,
+        pressures: &Pressures,
+        seed: u64,
+    ) -> Result<(ArmState<f64>, ChaCha8Rng, Position), DynamicsError> {
+        check_finite("initial pressures", pressures)?;
+        let p = self.clamp(pressures);
+        let mech = &self.period.mech;
+        let rest = Vector3::new(0.0, 0.0, mech.l0);
+        let q = [0, 1].map(|sec| {
+            let ps = [p[3 * sec] * 1e3, p[3 * sec + 1] * 1e3, p[3 * sec + 2] * 1e3];
+            let q = mech.equilibrium(rest, &ps).0;
+            [q.x, q.y, q.z]
+        });
+        let st = ArmState {
+            pressure: p,
+            prev_command: p,
+            z: [0.0; N_MUSCLES],
+            q,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let pos = measure(
+            tip_of(&st.q, self.period.mech.d),
+            self.cfg.noise_mm,
+            &mut rng,
+        );
+        Ok((st, rng, pos))
+    }
+
     /// The state after a reset, for [`TwinBatch`] to copy into a lane.
     pub(crate) fn state(&self) -> (&ArmState<f64>, &ChaCha8Rng) {
         (&self.st, &self.rng)
@@ -635,20 +668,10 @@ impl Dynamics for Twin {
     }
 
     fn reset(&mut self, pressures: &Pressures, seed: u64) -> Result<Position, DynamicsError> {
-        check_finite("initial pressures", pressures)?;
-        let p = self.clamp(pressures);
-        self.st.pressure = p;
-        self.st.prev_command = p;
-        self.st.z = [0.0; N_MUSCLES];
-        let mech = &self.period.mech;
-        let rest = Vector3::new(0.0, 0.0, mech.l0);
-        for sec in 0..2 {
-            let ps = [p[3 * sec] * 1e3, p[3 * sec + 1] * 1e3, p[3 * sec + 2] * 1e3];
-            let q = mech.equilibrium(rest, &ps).0;
-            self.st.q[sec] = [q.x, q.y, q.z];
-        }
-        self.rng = ChaCha8Rng::seed_from_u64(seed);
-        Ok(self.measure())
+        let (st, rng, pos) = self.settled(pressures, seed)?;
+        self.st = st;
+        self.rng = rng;
+        Ok(pos)
     }
 
     fn step(&mut self, command: &Pressures) -> Result<Position, DynamicsError> {

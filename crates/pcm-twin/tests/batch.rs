@@ -142,3 +142,62 @@ fn batch_of_a_stepped_twin_continues_it() {
         assert_eq!(bits(&p), bits(&want));
     }
 }
+
+#[test]
+fn masked_resets_equal_scalar_twins_reset_alone() {
+    // 70 arms = 9 groups: the groups reset in parallel; a random mask, random pressures (some
+    // outside [0, p_max]), then a few steps so the reset generators and states are used.
+    let cfg = TwinConfig::default();
+    let p_max = cfg.p_max_kpa;
+    let n = 70;
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut batch = TwinBatch::new(cfg.clone(), n).unwrap();
+    let mut singles = vec![Twin::new(cfg).unwrap(); n];
+    let mut pos = vec![[0.0; 3]; n];
+    let cmds: Vec<[f64; 6]> = (0..n).map(|b| [50.0 + b as f64; 6]).collect();
+    for (b, s) in singles.iter_mut().enumerate() {
+        pos[b] = s.step(&cmds[b]).unwrap();
+    }
+    let mut got = vec![[0.0; 3]; n];
+    batch.step_all(&cmds, &mut got).unwrap();
+    let mask: Vec<bool> = (0..n).map(|_| rng.gen_bool(0.6)).collect();
+    let pressures: Vec<[f64; 6]> = (0..n)
+        .map(|_| std::array::from_fn(|_| pressure(&mut rng, p_max)))
+        .collect();
+    let seeds: Vec<u64> = (0..n).map(|b| 77 * b as u64 + 3).collect();
+
+    // A non-finite pressure of a masked arm is rejected before any arm is reset; an unmasked
+    // arm's is ignored.
+    let mut bad = pressures.clone();
+    let first = mask.iter().position(|m| *m).unwrap();
+    let last = mask.iter().rposition(|m| *m).unwrap();
+    bad[last][2] = f64::NAN;
+    let unmasked = mask.iter().position(|m| !*m).unwrap();
+    bad[unmasked][0] = f64::INFINITY;
+    let before = got.clone();
+    assert!(batch.reset_masked(&mask, &bad, &seeds, &mut got).is_err());
+    assert_eq!(got, before);
+    assert_eq!(batch.pressures(first), Some(singles[first].pressures()));
+    assert!(batch
+        .reset_masked(&mask[1..], &pressures, &seeds, &mut got)
+        .is_err());
+
+    batch
+        .reset_masked(&mask, &pressures, &seeds, &mut got)
+        .unwrap();
+    for b in 0..n {
+        if mask[b] {
+            pos[b] = singles[b].reset(&pressures[b], seeds[b]).unwrap();
+        }
+        assert_eq!(bits(&got[b]), bits(&pos[b]), "arm {b} after the resets");
+    }
+    for t in 0..3 {
+        let cmds: Vec<[f64; 6]> = (0..n).map(|b| [10.0 * (b + t) as f64; 6]).collect();
+        batch.step_all(&cmds, &mut got).unwrap();
+        for b in 0..n {
+            let want = singles[b].step(&cmds[b]).unwrap();
+            assert_eq!(bits(&got[b]), bits(&want), "arm {b} step {t}");
+            assert_eq!(batch.pressures(b), Some(singles[b].pressures()));
+        }
+    }
+}
