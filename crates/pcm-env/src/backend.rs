@@ -191,4 +191,13 @@ impl BatchDynamics for AnyBatch {
     ) -> Result<(), DynamicsError> {
         each_batch!(self, b => b.step_all(commands, positions))
     }
+    fn reset_masked(
+        &mut self,
+        mask: &[bool],
+        pressures: &[Pressures],
+        seeds: &[u64],
+        positions: &mut [Position],
+    ) -> Result<(), DynamicsError> {
+        each_batch!(self, b => b.reset_masked(mask, pressures, seeds, positions))
+    }
 }

@@ -89,4 +89,4 @@ pub use reach::ReachEnv;
 pub use reference::{reference_control, ReferenceConfig, ReferenceResult};
 pub use step::{apply_action, reward, Observation, SeedStream, Step, StepInfo};
 pub use task::{Task, TaskDistribution, HARDWARE_TASK, PAPER_TASK_1, PAPER_TASK_2};
-pub use vec::{Autoreset, VecEnv, VecStep};
+pub use vec::{Autoreset, VecEnv, VecStep, VEC_PAR_ARMS};

@@ -75,10 +75,26 @@ pub struct VecEnv<B> {
     started: Vec<bool>,
     seeds: Vec<SeedStream>,
     episode_seeds: Vec<u64>,
+    /// Per step: arms whose placeholder step is a reset (next-step autoreset), then arms that
+    /// reset in this step.
     resetting: Vec<bool>,
+    par_arms: usize,
 }
 
-/// Where the core step writes (slices into a [`VecStep`] or the caller's buffers).
+/// Arms per rayon task in the per-arm loops of [`VecEnv::step`] and [`VecEnv::step_into`] by
+/// default (see [`VecEnv::set_par_arms`]): a batch of at most this many arms runs them on the
+/// calling thread, so adaptation (B = 20) and the smaller batches pay no fork–join.
+///
+/// Chosen by measurement (`cargo bench -p pcm-env --bench env -- twin_batch_env`, the default
+/// against `serial_loops`; bench/results/perf.md section 5): those loops cost some tens of
+/// nanoseconds per arm on a plain step (about a twin step per arm only on the one step in
+/// H + 1 that resets), so a range must hold a few hundred arms before handing half of it to
+/// another thread saves more than the hand-over costs; at B = 256 the serial loops were the
+/// faster in every round.
+pub const VEC_PAR_ARMS: usize = 256;
+
+/// Where the core step writes (slices into a [`VecStep`] or the caller's buffers), rows of a
+/// contiguous range of arms.
 struct Out<'a> {
     obs: &'a mut [f64],
     rewards: &'a mut [f64],
@@ -87,6 +103,224 @@ struct Out<'a> {
     autoreset: Option<&'a mut [bool]>,
     final_obs: Option<&'a mut [f64]>,
     final_info: Option<&'a mut [StepInfo]>,
+}
+
+impl<'a> Out<'a> {
+    /// The same rows, borrowed for a shorter time.
+    fn reborrow(&mut self) -> Out<'_> {
+        Out {
+            obs: self.obs,
+            rewards: self.rewards,
+            truncated: self.truncated.as_deref_mut(),
+            info: self.info.as_deref_mut(),
+            autoreset: self.autoreset.as_deref_mut(),
+            final_obs: self.final_obs.as_deref_mut(),
+            final_info: self.final_info.as_deref_mut(),
+        }
+    }
+
+    /// The rows of arms `..mid` and `mid..` (observation rows of `d` values).
+    fn split_at(self, mid: usize, d: usize) -> (Self, Self) {
+        let (obs_a, obs_b) = self.obs.split_at_mut(mid * d);
+        let (rewards_a, rewards_b) = self.rewards.split_at_mut(mid);
+        let (truncated_a, truncated_b) = split_opt(self.truncated, mid);
+        let (info_a, info_b) = split_opt(self.info, mid);
+        let (autoreset_a, autoreset_b) = split_opt(self.autoreset, mid);
+        let (final_obs_a, final_obs_b) = split_opt(self.final_obs, mid * d);
+        let (final_info_a, final_info_b) = split_opt(self.final_info, mid);
+        (
+            Out {
+                obs: obs_a,
+                rewards: rewards_a,
+                truncated: truncated_a,
+                info: info_a,
+                autoreset: autoreset_a,
+                final_obs: final_obs_a,
+                final_info: final_info_a,
+            },
+            Out {
+                obs: obs_b,
+                rewards: rewards_b,
+                truncated: truncated_b,
+                info: info_b,
+                autoreset: autoreset_b,
+                final_obs: final_obs_b,
+                final_info: final_info_b,
+            },
+        )
+    }
+}
+
+fn split_opt<T>(s: Option<&mut [T]>, mid: usize) -> (Option<&mut [T]>, Option<&mut [T]>) {
+    match s {
+        Some(s) => {
+            let (a, b) = s.split_at_mut(mid);
+            (Some(a), Some(b))
+        }
+        None => (None, None),
+    }
+}
+
+/// The per-arm state of a contiguous range of arms that the step's per-arm loops read and
+/// write; index i is the range's i-th arm.
+struct Arms<'a> {
+    targets: &'a [Position],
+    positions: &'a [Position],
+    initial: &'a [Pressures],
+    commands: &'a mut [Pressures],
+    next_commands: &'a mut [Pressures],
+    t: &'a mut [usize],
+    seeds: &'a mut [SeedStream],
+    episode_seeds: &'a mut [u64],
+    resetting: &'a mut [bool],
+}
+
+impl<'a> Arms<'a> {
+    fn len(&self) -> usize {
+        self.targets.len()
+    }
+
+    /// Arms `..mid` and `mid..`.
+    fn split_at(self, mid: usize) -> (Self, Self) {
+        let (targets_a, targets_b) = self.targets.split_at(mid);
+        let (positions_a, positions_b) = self.positions.split_at(mid);
+        let (initial_a, initial_b) = self.initial.split_at(mid);
+        let (commands_a, commands_b) = self.commands.split_at_mut(mid);
+        let (next_a, next_b) = self.next_commands.split_at_mut(mid);
+        let (t_a, t_b) = self.t.split_at_mut(mid);
+        let (seeds_a, seeds_b) = self.seeds.split_at_mut(mid);
+        let (episode_a, episode_b) = self.episode_seeds.split_at_mut(mid);
+        let (resetting_a, resetting_b) = self.resetting.split_at_mut(mid);
+        (
+            Arms {
+                targets: targets_a,
+                positions: positions_a,
+                initial: initial_a,
+                commands: commands_a,
+                next_commands: next_a,
+                t: t_a,
+                seeds: seeds_a,
+                episode_seeds: episode_a,
+                resetting: resetting_a,
+            },
+            Arms {
+                targets: targets_b,
+                positions: positions_b,
+                initial: initial_b,
+                commands: commands_b,
+                next_commands: next_b,
+                t: t_b,
+                seeds: seeds_b,
+                episode_seeds: episode_b,
+                resetting: resetting_b,
+            },
+        )
+    }
+
+    fn info(&self, i: usize) -> StepInfo {
+        StepInfo::new(
+            self.t[i],
+            self.positions[i],
+            self.targets[i],
+            self.commands[i],
+        )
+    }
+}
+
+/// The constants of one step, shared by every range of arms.
+struct Ctx<'a> {
+    config: &'a EnvConfig,
+    mode: Autoreset,
+    p_max: f64,
+    d: usize,
+}
+
+impl Ctx<'_> {
+    fn write_obs(&self, arms: &Arms<'_>, i: usize, row: &mut [f64]) {
+        write_obs(
+            self.config.obs_mode,
+            self.p_max,
+            &arms.commands[i],
+            &arms.positions[i],
+            &arms.targets[i],
+            row,
+        );
+    }
+
+    /// After the dynamics stepped: rewards, flags, observations and info of every arm; arms
+    /// that reset in this step are left marked in `resetting`, with their episode seeds drawn.
+    fn outcomes(&self, a: Arms<'_>, mut out: Out<'_>) {
+        let d = self.d;
+        for i in 0..a.len() {
+            let row = i * d..(i + 1) * d;
+            if a.resetting[i] {
+                // NextStep: this arm's step was a placeholder; the reset overwrites its state.
+                a.episode_seeds[i] = a.seeds[i].episode_seed(None);
+                out.rewards[i] = 0.0;
+                set(&mut out.truncated, i, false);
+                set(&mut out.autoreset, i, true);
+                continue;
+            }
+            a.commands[i] = a.next_commands[i];
+            a.t[i] += 1;
+            let (reward, truncated) = outcome(self.config, &a.positions[i], &a.targets[i], a.t[i]);
+            out.rewards[i] = reward;
+            set(&mut out.truncated, i, truncated);
+            self.write_obs(&a, i, &mut out.obs[row.clone()]);
+            if let Some(info) = out.info.as_deref_mut() {
+                info[i] = a.info(i);
+            }
+            let same_step_reset = truncated && self.mode == Autoreset::SameStep;
+            set(&mut out.autoreset, i, same_step_reset);
+            if same_step_reset {
+                if let Some(f) = out.final_obs.as_deref_mut() {
+                    f[row.clone()].copy_from_slice(&out.obs[row]);
+                }
+                if let Some(f) = out.final_info.as_deref_mut() {
+                    f[i] = a.info(i);
+                }
+                a.episode_seeds[i] = a.seeds[i].episode_seed(None);
+                a.resetting[i] = true;
+            }
+        }
+    }
+
+    /// After the resets: the new episodes of the arms marked in `resetting` (their positions
+    /// are the reset measurements), their observations and info.
+    fn restarted(&self, a: Arms<'_>, mut out: Out<'_>) {
+        let d = self.d;
+        for i in 0..a.len() {
+            if !a.resetting[i] {
+                continue;
+            }
+            a.commands[i] = a.initial[i];
+            a.t[i] = 0;
+            self.write_obs(&a, i, &mut out.obs[i * d..(i + 1) * d]);
+            if let Some(info) = out.info.as_deref_mut() {
+                info[i] = a.info(i);
+            }
+        }
+    }
+}
+
+/// Run `f` over `arms` and `out` on the calling thread when there are at most `chunk` arms,
+/// else split them into ranges of about `chunk` arms run in parallel (rayon's fork–join;
+/// nothing is allocated). `d`: observation components per arm.
+fn for_ranges<F>(chunk: usize, d: usize, arms: Arms<'_>, out: Out<'_>, f: &F)
+where
+    F: Fn(Arms<'_>, Out<'_>) + Sync,
+{
+    let n = arms.len();
+    if n <= chunk {
+        return f(arms, out);
+    }
+    let mid = (n / chunk / 2).max(1) * chunk;
+    let (arms_a, arms_b) = arms.split_at(mid);
+    let (out_a, out_b) = out.split_at(mid, d);
+    rayon::join(
+        || for_ranges(chunk, d, arms_a, out_a, f),
+        || for_ranges(chunk, d, arms_b, out_b, f),
+    );
 }
 
 impl<B: BatchDynamics> VecEnv<B> {
@@ -120,6 +354,7 @@ impl<B: BatchDynamics> VecEnv<B> {
             seeds: vec![SeedStream::default(); n],
             episode_seeds: vec![0; n],
             resetting: vec![false; n],
+            par_arms: VEC_PAR_ARMS,
         })
     }
 
@@ -151,6 +386,22 @@ impl<B: BatchDynamics> VecEnv<B> {
     /// Set the autoreset mode (see [`Autoreset`]).
     pub fn set_autoreset(&mut self, mode: Autoreset) {
         self.autoreset = mode;
+    }
+
+    /// Arms per rayon task in the per-arm loops of a step (default [`VEC_PAR_ARMS`]).
+    pub fn par_arms(&self) -> usize {
+        self.par_arms
+    }
+
+    /// Set the arms per rayon task in the per-arm loops of a step (clipping and adding the
+    /// actions; rewards, observations and info; automatic resets): a batch of at most `arms`
+    /// arms runs them on the calling thread, one arm after another, and resets its arms with
+    /// [`BatchDynamics::reset_arm`]; a larger one splits them into ranges of about `arms` arms
+    /// on rayon's threads and resets with [`BatchDynamics::reset_masked`]. `usize::MAX` keeps
+    /// every batch serial; 0 counts as 1. The results are the same bit for bit either way. The
+    /// backend's `step_all` has its own threading.
+    pub fn set_par_arms(&mut self, arms: usize) {
+        self.par_arms = arms.max(1);
     }
 
     /// The dynamics backend.
@@ -412,7 +663,12 @@ impl<B: BatchDynamics> VecEnv<B> {
         let d = self.obs_dim();
         let h = self.config.horizon;
         check_len("action batch (B × 6)", n * N_MUSCLES, actions.len())?;
-        // Check everything before any state changes.
+        let p_max = self.dynamics.p_max();
+        let du = self.config.delta_u_max_kpa;
+        // Check everything before any state changes (`next_commands` and `resetting` are
+        // scratch), and form the new commands: each arm's action clipped, scaled and added
+        // (an arm about to reset keeps its command). A few nanoseconds per arm: on the calling
+        // thread.
         for b in 0..n {
             let a = &actions[b * N_MUSCLES..(b + 1) * N_MUSCLES];
             check_action(a, Some(b))?;
@@ -427,67 +683,60 @@ impl<B: BatchDynamics> VecEnv<B> {
                 });
             }
             self.resetting[b] = over;
-        }
-        let p_max = self.dynamics.p_max();
-        let du = self.config.delta_u_max_kpa;
-        for b in 0..n {
             let mut c = self.commands[b];
-            if !self.resetting[b] {
-                apply_action(
-                    &mut c,
-                    &actions[b * N_MUSCLES..(b + 1) * N_MUSCLES],
-                    du,
-                    p_max,
-                );
+            if !over {
+                apply_action(&mut c, a, du, p_max);
             }
             self.next_commands[b] = c;
         }
+        let ctx = Ctx {
+            config: &self.config,
+            mode,
+            p_max,
+            d,
+        };
+        let parallel = n > self.par_arms;
+        let chunk = self.par_arms;
+        macro_rules! arms {
+            () => {
+                Arms {
+                    targets: &self.targets,
+                    positions: &self.positions,
+                    initial: &self.initial,
+                    commands: &mut self.commands,
+                    next_commands: &mut self.next_commands,
+                    t: &mut self.t,
+                    seeds: &mut self.seeds,
+                    episode_seeds: &mut self.episode_seeds,
+                    resetting: &mut self.resetting,
+                }
+            };
+        }
         self.dynamics
             .step_all(&self.next_commands, &mut self.positions)?;
-        for b in 0..n {
-            let row = b * d..(b + 1) * d;
-            if self.resetting[b] {
-                // NextStep: this arm's step was a placeholder; the reset overwrites its state.
-                self.restart(b, None)?;
-                self.write_arm_obs(b, &mut out.obs[row]);
-                out.rewards[b] = 0.0;
-                set(&mut out.truncated, b, false);
-                set(&mut out.autoreset, b, true);
-                if let Some(info) = out.info.as_deref_mut() {
-                    info[b] = self.info_of(b);
-                }
-                continue;
-            }
-            self.commands[b] = self.next_commands[b];
-            self.t[b] += 1;
-            let (reward, truncated) = outcome(
-                &self.config,
-                &self.positions[b],
-                &self.targets[b],
-                self.t[b],
-            );
-            out.rewards[b] = reward;
-            set(&mut out.truncated, b, truncated);
-            self.write_arm_obs(b, &mut out.obs[row.clone()]);
-            if let Some(info) = out.info.as_deref_mut() {
-                info[b] = self.info_of(b);
-            }
-            let same_step_reset = truncated && mode == Autoreset::SameStep;
-            set(&mut out.autoreset, b, same_step_reset);
-            if same_step_reset {
-                if let Some(f) = out.final_obs.as_deref_mut() {
-                    f[row.clone()].copy_from_slice(&out.obs[row.clone()]);
-                }
-                if let Some(f) = out.final_info.as_deref_mut() {
-                    f[b] = self.info_of(b);
-                }
-                self.restart(b, None)?;
-                self.write_arm_obs(b, &mut out.obs[row]);
-                if let Some(info) = out.info.as_deref_mut() {
-                    info[b] = self.info_of(b);
+        for_ranges(chunk, d, arms!(), out.reborrow(), &|a, o| {
+            ctx.outcomes(a, o)
+        });
+        if !self.resetting.iter().any(|r| *r) {
+            return Ok(());
+        }
+        if parallel {
+            self.dynamics.reset_masked(
+                &self.resetting,
+                &self.initial,
+                &self.episode_seeds,
+                &mut self.positions,
+            )?;
+        } else {
+            for b in 0..n {
+                if self.resetting[b] {
+                    self.positions[b] =
+                        self.dynamics
+                            .reset_arm(b, &self.initial[b], self.episode_seeds[b])?;
                 }
             }
         }
+        for_ranges(chunk, d, arms!(), out, &|a, o| ctx.restarted(a, o));
         Ok(())
     }
 }

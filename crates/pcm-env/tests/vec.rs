@@ -5,8 +5,8 @@ mod fake;
 use fake::FakeArm;
 use pcm_core::{BatchDynamics, Dynamics};
 use pcm_env::{
-    Autoreset, EnvConfig, EnvError, ObsMode, ParBatch, ReachEnv, Task, VecEnv, PAPER_TASK_1,
-    PAPER_TASK_2,
+    Autoreset, EnvConfig, EnvError, ObsMode, ParBatch, ReachEnv, Task, VecEnv, VecStep,
+    PAPER_TASK_1, PAPER_TASK_2, VEC_PAR_ARMS,
 };
 use pcm_twin::Twin;
 
@@ -27,6 +27,21 @@ where
     D: Dynamics + Clone,
     B: BatchDynamics,
 {
+    compare_par(single, batch, mode, obs_mode, steps, VEC_PAR_ARMS);
+}
+
+/// [`compare`] with the VecEnv's per-arm loops split into ranges of `par_arms` arms.
+fn compare_par<D, B>(
+    single: D,
+    batch: B,
+    mode: Autoreset,
+    obs_mode: ObsMode,
+    steps: usize,
+    par_arms: usize,
+) where
+    D: Dynamics + Clone,
+    B: BatchDynamics,
+{
     let n = batch.len();
     let cfg = EnvConfig {
         obs_mode,
@@ -35,6 +50,7 @@ where
     let tasks = tasks(n);
     let mut venv = VecEnv::new(batch, cfg, &tasks).unwrap();
     venv.set_autoreset(mode);
+    venv.set_par_arms(par_arms);
     let mut singles: Vec<ReachEnv<D>> = tasks
         .iter()
         .map(|t| ReachEnv::new(single.clone(), cfg, *t).unwrap())
@@ -258,5 +274,179 @@ fn vec_env_equals_single_envs_on_the_batched_twin() {
             ObsMode::PressuresPosition,
             12,
         );
+    }
+}
+
+#[test]
+fn parallel_per_arm_loops_equal_single_envs() {
+    // Ranges of 5 and 8 arms (across and along the twin's SIMD groups), every mode; the
+    // fake backend resets through the provided serial `reset_masked`, the batched twin through
+    // its own, parallel one.
+    for mode in [
+        Autoreset::Disabled,
+        Autoreset::NextStep,
+        Autoreset::SameStep,
+    ] {
+        let arm = FakeArm::new(0.5);
+        compare_par(
+            arm.clone(),
+            ParBatch::new(arm, 23),
+            mode,
+            ObsMode::Goal,
+            25,
+            5,
+        );
+        let twin = Twin::default();
+        for par_arms in [5, 8] {
+            compare_par(
+                twin.clone(),
+                pcm_twin::TwinBatch::new(twin.config().clone(), 43).unwrap(),
+                mode,
+                ObsMode::PressuresPosition,
+                23,
+                par_arms,
+            );
+        }
+    }
+}
+
+/// Every output of a step, as bits (so −0.0 ≠ 0.0 and the comparison is exact).
+fn step_bits(out: &VecStep) -> Vec<u64> {
+    let mut v: Vec<u64> = out.obs.iter().map(|x| x.to_bits()).collect();
+    v.extend(out.rewards.iter().map(|x| x.to_bits()));
+    v.extend(out.final_obs.iter().map(|x| x.to_bits()));
+    for flags in [&out.terminated, &out.truncated, &out.autoreset] {
+        v.extend(flags.iter().map(|f| *f as u64));
+    }
+    for info in out.info.iter().chain(&out.final_info) {
+        v.push(info.t as u64);
+        v.push(info.distance_mm.to_bits());
+        for x in info
+            .position
+            .iter()
+            .chain(&info.target)
+            .chain(&info.error_mm)
+            .chain(&info.command_kpa)
+        {
+            v.push(x.to_bits());
+        }
+    }
+    v
+}
+
+/// Equal bit patterns; on a difference, report the first one and how many (not the whole
+/// vectors).
+fn assert_same(got: &[u64], want: &[u64], what: &str) {
+    assert_eq!(got.len(), want.len(), "{what}: lengths");
+    let diff: Vec<usize> = (0..got.len()).filter(|&i| got[i] != want[i]).collect();
+    if let Some(&i) = diff.first() {
+        panic!(
+            "{what}: {} of {} values differ, the first at {i}: {:#x} vs {:#x}",
+            diff.len(),
+            got.len(),
+            got[i],
+            want[i]
+        );
+    }
+}
+
+#[test]
+fn large_batches_step_the_same_bits_serial_and_parallel() {
+    // B = 300 batched twins (38 groups, the last partly filled), per-arm targets, stepped with
+    // the per-arm loops on one thread (`usize::MAX`), in ranges of the default size and in
+    // ranges of 7 arms; every output compared bit for bit, in every autoreset mode, across
+    // three episode boundaries, with one arm's task changed mid-episode and arms reset by hand
+    // at staggered times, so ranges hold ending and running episodes side by side.
+    let n = 300;
+    let twin = Twin::default();
+    let cfg = EnvConfig {
+        obs_mode: ObsMode::PressuresPosition,
+        ..EnvConfig::default()
+    };
+    for mode in [
+        Autoreset::Disabled,
+        Autoreset::NextStep,
+        Autoreset::SameStep,
+    ] {
+        let mut envs: Vec<VecEnv<pcm_twin::TwinBatch>> = [usize::MAX, VEC_PAR_ARMS, 7]
+            .into_iter()
+            .map(|par_arms| {
+                let batch = pcm_twin::TwinBatch::new(twin.config().clone(), n).unwrap();
+                let mut env = VecEnv::new(batch, cfg, &tasks(n)).unwrap();
+                env.set_autoreset(mode);
+                env.set_par_arms(par_arms);
+                env
+            })
+            .collect();
+        assert!(n > envs[1].par_arms(), "the default must split B = {n}");
+        let mut outs: Vec<VecStep> = envs.iter().map(|e| e.output()).collect();
+        let d = envs[0].obs_dim();
+        let mut obs = vec![0.0f64; n * d];
+        let mut rewards = vec![0.0f64; n];
+        let mut first = Vec::new();
+        for (k, env) in envs.iter_mut().enumerate() {
+            env.reset_all(Some(11), &mut obs).unwrap();
+            let mut rollout_obs = Vec::new();
+            if mode == Autoreset::Disabled {
+                // The lean rollout form too, for two steps from the same state.
+                let actions: Vec<[f64; 6]> = (0..n).map(|b| action(b, 99)).collect();
+                let mut probe = env.clone();
+                probe
+                    .step_into(actions.as_flattened(), &mut obs, &mut rewards)
+                    .unwrap();
+                rollout_obs.extend(obs.iter().chain(&rewards).map(|x| x.to_bits()));
+            }
+            if k == 0 {
+                first = rollout_obs;
+            } else {
+                assert_same(&rollout_obs, &first, &format!("step_into, ranges #{k}"));
+            }
+        }
+        let mut resets = 0;
+        for t in 0..40 {
+            let actions: Vec<[f64; 6]> = (0..n).map(|b| action(b, t)).collect();
+            let mut bits = Vec::new();
+            for (k, (env, out)) in envs.iter_mut().zip(&mut outs).enumerate() {
+                if t == 4 {
+                    env.set_task(17, PAPER_TASK_2).unwrap();
+                }
+                // Stagger the episodes: every third arm restarts at step 3 (at pressures of its
+                // own), every fifth at step 6.
+                if t == 3 {
+                    for b in (0..n).filter(|b| b % 3 == 0) {
+                        let p = [40.0 * (b % 7) as f64; 6];
+                        env.reset_arm(b, Some(500 + b as u64), Some(&p)).unwrap();
+                    }
+                }
+                if t == 6 {
+                    for b in (0..n).filter(|b| b % 5 == 0) {
+                        env.reset_arm(b, None, None).unwrap();
+                    }
+                }
+                if mode == Autoreset::Disabled {
+                    for b in 0..n {
+                        if env.is_done(b) {
+                            env.reset_arm(b, None, None).unwrap();
+                            resets += usize::from(k == 0);
+                        }
+                    }
+                }
+                env.step(actions.as_flattened(), out).unwrap();
+                let got = step_bits(out);
+                if k == 0 {
+                    resets += out.autoreset.iter().filter(|a| **a).count();
+                    bits = got;
+                } else {
+                    assert_same(&got, &bits, &format!("{mode:?} step {t}, ranges #{k}"));
+                }
+            }
+        }
+        assert!(resets >= 3 * n, "{mode:?}: only {resets} resets");
+        for env in &envs[1..] {
+            assert_eq!(env.positions(), envs[0].positions());
+            assert_eq!(env.commands(), envs[0].commands());
+            assert_eq!(env.episode_seeds(), envs[0].episode_seeds());
+            assert_eq!(env.targets(), envs[0].targets());
+        }
     }
 }

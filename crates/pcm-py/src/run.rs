@@ -102,6 +102,16 @@ impl<B: BatchDynamics> BatchDynamics for Interruptible<B> {
         self.check()?;
         self.inner.step_all(commands, positions)
     }
+    fn reset_masked(
+        &mut self,
+        mask: &[bool],
+        pressures: &[Pressures],
+        seeds: &[u64],
+        positions: &mut [Position],
+    ) -> Result<(), DynamicsError> {
+        self.check()?;
+        self.inner.reset_masked(mask, pressures, seeds, positions)
+    }
 }
 
 enum Msg<M, T> {
