@@ -62,8 +62,9 @@ fn copy_array(
         let r = a
             .try_readonly()
             .map_err(|e| PyValueError::new_err(e.to_string()))?;
-        for (o, v) in out.iter_mut().zip(r.as_array().iter()) {
-            *o = *v;
+        match r.as_slice() {
+            Ok(s) => out.copy_from_slice(s),
+            Err(_) => (out.iter_mut().zip(r.as_array().iter())).for_each(|(o, v)| *o = *v),
         }
         return Ok(());
     }
@@ -71,8 +72,13 @@ fn copy_array(
         let r = a
             .try_readonly()
             .map_err(|e| PyValueError::new_err(e.to_string()))?;
-        for (o, v) in out.iter_mut().zip(r.as_array().iter()) {
-            *o = f64::from(*v);
+        // A contiguous array (the usual case) as a slice: a plain loop, not ndarray's strided
+        // iterator.
+        match r.as_slice() {
+            Ok(s) => out.iter_mut().zip(s).for_each(|(o, v)| *o = f64::from(*v)),
+            Err(_) => {
+                (out.iter_mut().zip(r.as_array().iter())).for_each(|(o, v)| *o = f64::from(*v))
+            }
         }
         return Ok(());
     }

@@ -286,21 +286,19 @@ pub struct VecCore {
     env: VecEnv<AnyBatch>,
     out: VecStep,
     actions: Vec<f64>,
-    obs32: Vec<f32>,
     workspace: TwinConfig,
     allow_unreachable: bool,
 }
 
-impl VecCore {
-    fn obs_f32<'py>(
-        &mut self,
-        py: Python<'py>,
-        obs: &[f64],
-    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        self.obs32.clear();
-        self.obs32.extend(obs.iter().map(|v| *v as f32));
-        PyArray1::from_slice(py, &self.obs32).reshape([self.env.len(), self.env.obs_dim()])
-    }
+/// A fresh (B, d) float32 array of the observations `obs` (B × d, row-major): converted in one
+/// pass into the vector the array takes over (no zero fill, no second copy).
+fn obs_f32<'py>(
+    py: Python<'py>,
+    obs: &[f64],
+    n: usize,
+    d: usize,
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    PyArray1::from_vec(py, obs.iter().map(|v| *v as f32).collect()).reshape([n, d])
 }
 
 /// The vector info dict in Gymnasium's layout: per key one array over the arms (position,
@@ -399,7 +397,6 @@ impl VecCore {
         Ok(Self {
             out,
             actions: vec![0.0; num_envs * 6],
-            obs32: Vec::with_capacity(num_envs * env.obs_dim()),
             env,
             workspace,
             allow_unreachable,
@@ -508,7 +505,7 @@ impl VecCore {
             let o = self.env.observation(b).map_err(env_err)?;
             obs[b * d..(b + 1) * d].copy_from_slice(&o);
         }
-        let obs = self.obs_f32(py, &obs)?;
+        let obs = obs_f32(py, &obs, n, d)?;
         let info = vector_info(py, &infos, mask.as_deref())?;
         PyTuple::new(py, [obs.into_any(), info.into_any()])
     }
@@ -526,13 +523,9 @@ impl VecCore {
             env, out, actions, ..
         } = self;
         py.detach(|| env.step(actions, out)).map_err(env_err)?;
-        let obs = {
-            let o = std::mem::take(&mut self.out.obs);
-            let r = self.obs_f32(py, &o);
-            self.out.obs = o;
-            r?
-        };
         let out = &self.out;
+        let d = self.env.obs_dim();
+        let obs = obs_f32(py, &out.obs, n, d)?;
         let rewards = PyArray1::from_slice(py, &out.rewards);
         let terminated = PyArray1::from_slice(py, &out.terminated);
         let truncated = PyArray1::from_slice(py, &out.truncated);
@@ -540,11 +533,8 @@ impl VecCore {
         let autoreset = PyArray1::from_slice(py, &out.autoreset);
         let (final_obs, final_info) =
             if out.autoreset.iter().any(|a| *a) && self.env.autoreset() == Autoreset::SameStep {
-                let fo: Vec<f32> = out.final_obs.iter().map(|v| *v as f32).collect();
                 (
-                    PyArray1::from_vec(py, fo)
-                        .reshape([n, self.env.obs_dim()])?
-                        .into_any(),
+                    obs_f32(py, &out.final_obs, n, d)?.into_any(),
                     vector_info(py, &out.final_info, Some(&out.autoreset))?.into_any(),
                 )
             } else {
