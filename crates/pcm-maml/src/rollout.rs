@@ -279,20 +279,21 @@ mod tests {
         assert!(Rollout::concat(&[]).is_none());
     }
 
+    /// A small f64 policy (6 → 8 → 6, log-std −1) for the rollout tests.
+    fn test_policy(seed: u64) -> GaussianMlp<f64> {
+        let arch = crate::Arch {
+            obs_dim: 6,
+            hidden: vec![8],
+            act_dim: 6,
+        };
+        GaussianMlp::<f64>::init(arch, -1.0, seed).unwrap()
+    }
+
     #[test]
     fn recomputed_rewards_match_the_environment() {
         // With the environment's own kind and scale, `with_reward` gives back its rewards
         // exactly; with the distance kind, −‖x_t − x*‖/scale of the stored positions.
-        let pol = GaussianMlp::<f64>::init(
-            crate::Arch {
-                obs_dim: 6,
-                hidden: vec![8],
-                act_dim: 6,
-            },
-            -1.0,
-            2,
-        )
-        .unwrap();
+        let pol = test_policy(2);
         let targets = [pcm_env::PAPER_TASK_1, pcm_env::PAPER_TASK_2];
         let mut env = VecEnv::new(
             ParBatch::new(Twin::default(), 2),
@@ -316,16 +317,7 @@ mod tests {
 
     #[test]
     fn antithetic_pairs_take_opposite_noise() {
-        let pol = GaussianMlp::<f64>::init(
-            crate::Arch {
-                obs_dim: 6,
-                hidden: vec![8],
-                act_dim: 6,
-            },
-            -1.0,
-            5,
-        )
-        .unwrap();
+        let pol = test_policy(5);
         let n = 5;
         let mut env = VecEnv::new(
             ParBatch::new(Twin::default(), n),
