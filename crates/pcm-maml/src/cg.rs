@@ -12,6 +12,23 @@ pub struct CgResult<T> {
     pub iterations: usize,
     /// Final residual norm ‖b − F x‖ (as tracked by the recursion).
     pub residual: f64,
+    /// The final residual vector r = b − F x as tracked by the recursion
+    /// r ← r − α F p: in exact arithmetic equal to b − F x, so xᵀF x = xᵀ(b − r) costs no
+    /// further product.
+    pub r: Vec<T>,
+}
+
+impl<T: Float> CgResult<T> {
+    /// xᵀF x = xᵀ(b − r) from the right-hand side `b` and the tracked residual (exact in exact
+    /// arithmetic, since r = b − Σ α_j F p_j = b − F x), accumulated in f64.
+    pub fn curvature(&self, b: &[T]) -> f64 {
+        self.x
+            .iter()
+            .zip(b)
+            .zip(&self.r)
+            .map(|((x, b), r)| x.to_f64() * (b.to_f64() - r.to_f64()))
+            .sum()
+    }
 }
 
 fn dot64<T: Float>(a: &[T], b: &[T]) -> f64 {
@@ -72,6 +89,7 @@ where
         x,
         iterations: it,
         residual: rr.sqrt(),
+        r,
     })
 }
 
@@ -108,6 +126,43 @@ mod tests {
             .fold(0.0, f64::max);
         assert!(err < 1e-8, "residual {err}");
         assert!(res.residual < 1e-8);
+    }
+
+    #[test]
+    fn the_tracked_residual_gives_the_curvature_of_a_partial_solve() {
+        // Few iterations on an ill-conditioned system: x is far from the solution, r far
+        // from 0, and xᵀ(b − r) must still be xᵀA x computed with a fresh product.
+        let n = 40;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let m: Vec<f64> = (0..n * n).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let mut a = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                a[i * n + j] = (0..n).map(|k| m[k * n + i] * m[k * n + j]).sum::<f64>()
+                    + if i == j { 1e-3 * (1 + i) as f64 } else { 0.0 };
+            }
+        }
+        let b: Vec<f64> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let mul = |v: &[f64]| -> Result<Vec<f64>, MamlError> {
+            Ok((0..n)
+                .map(|i| (0..n).map(|j| a[i * n + j] * v[j]).sum())
+                .collect())
+        };
+        for iters in [1, 3, 7] {
+            let res = conjugate_gradient(mul, &b, iters, 0.0).unwrap();
+            assert_eq!(res.iterations, iters);
+            let ax = mul(&res.x).unwrap();
+            let direct: f64 = res.x.iter().zip(&ax).map(|(x, y)| x * y).sum();
+            let tracked = res.curvature(&b);
+            assert!(res.residual > 1e-3, "{iters} iterations already converged");
+            assert!(
+                (tracked - direct).abs() <= 1e-10 * direct.abs(),
+                "{iters} iterations: tracked {tracked} vs direct {direct}"
+            );
+            for (r, (bi, y)) in res.r.iter().zip(b.iter().zip(&ax)) {
+                assert!((r - (bi - y)).abs() < 1e-10, "tracked residual off");
+            }
+        }
     }
 
     #[test]

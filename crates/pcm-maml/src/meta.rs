@@ -635,7 +635,7 @@ pub struct StepReport {
     pub cg_residual: f64,
     /// CG iterations run.
     pub cg_iterations: usize,
-    /// sᵀFs of the CG solution.
+    /// sᵀFs of the CG solution (sᵀ(g − r) with CG's tracked residual r = g − F s).
     pub shs: f64,
 }
 
@@ -700,12 +700,8 @@ pub fn trpo_step<T: Float>(
             };
             report.cg_residual = cg.residual;
             report.cg_iterations = cg.iterations;
-            let fx = prob.fisher_vp(&cg.x)?;
-            let shs: f64 =
-                cg.x.iter()
-                    .zip(&fx)
-                    .map(|(a, b)| a.to_f64() * b.to_f64())
-                    .sum();
+            // sᵀF s = sᵀ(g − r) from CG's tracked residual r = g − F s: no twelfth product.
+            let shs = cg.curvature(&g);
             report.shs = shs;
             if !(shs.is_finite() && shs > 0.0 && pcm_num::all_finite(&cg.x)) {
                 return reject(report.clone(), format!("bad curvature sᵀFs = {shs:e}"));
