@@ -44,8 +44,8 @@ pub enum Optimizer {
     Learned,
     /// Natural policy gradient (Kakade 2001; TRPO's step without its line search): solve
     /// (F + λI) x = g by conjugate gradients, F the Fisher of the policy on the batch's
-    /// states ([`GaussianMlp::fisher_vp`]), and step θ ← θ − β x with β = √(2δ / xᵀFx), so
-    /// that the step's mean KL is δ = `natural_max_kl` (second order). For the Gaussian
+    /// states ([`GaussianMlp::fisher_vp`]), and step θ ← θ − β x with β = √(2δ / xᵀ(F + λI)x),
+    /// so that the step's mean KL is δ = `natural_max_kl` (second order, up to λ‖x‖²). For the Gaussian
     /// policy the KL of a mean change is Σ_k Δμ_k² / (2σ_k²): the step in action space is
     /// ≈ σ√(2δ), so it shrinks with the exploration noise, where Adam's per-parameter
     /// steps of ≈ η on all 69k parameters do not.
@@ -578,8 +578,9 @@ impl<T: Float> Adapter<T> {
 }
 
 /// The natural-gradient step of [`Optimizer::Natural`] from the inner evaluation at `pol`:
-/// x ≈ (F + λI)⁻¹ g by CG, θ − √(2δ / xᵀFx)·x. A direction with no curvature (xᵀFx ≤ 0 or
-/// not finite) leaves θ as it is.
+/// x ≈ (F + λI)⁻¹ g by CG, θ − √(2δ / xᵀ(F + λI)x)·x, the curvature from CG's tracked
+/// residual ([`crate::cg::CgResult::curvature`]). A direction with no curvature (≤ 0 or not
+/// finite) leaves θ as it is.
 fn natural_step<T: Float>(
     pol: &GaussianMlp<T>,
     inner: &crate::meta::InnerEval<T>,
@@ -601,12 +602,9 @@ fn natural_step<T: Float>(
         g[pol.log_std_offset()..].fill(T::ZERO);
     }
     let cg = crate::cg::conjugate_gradient(fvp, &g, c.natural_cg_iters, 1e-10)?;
-    let fx = pol.fisher_vp(&inner.fwd, &cg.x)?;
-    let xfx: f64 =
-        cg.x.iter()
-            .zip(&fx)
-            .map(|(a, b)| a.to_f64() * b.to_f64())
-            .sum();
+    // xᵀ(F + λI)x = xᵀ(g − r) from CG's tracked residual r: no eleventh product. (The damped
+    // curvature, as in TRPO's step scale; λ‖x‖² makes the step at most slightly shorter.)
+    let xfx = cg.curvature(&g);
     if !(xfx.is_finite() && xfx > 0.0) {
         return Ok(pol.params().to_vec());
     }
