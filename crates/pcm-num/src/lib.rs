@@ -6,7 +6,7 @@
 //! - [`gemm()`]: `C ← α·op(A)·op(B) + β·C` on row-major slices ([`View`], [`ViewMut`]), with
 //!   transposes as flags ([`View::t`]); a thin wrapper over `faer::linalg::matmul::matmul`.
 //! - [`gemm_rows`]: `C ← A·B (+ C)` for a few rows against a cache-resident B (the gate
-//!   products of batched inference; an AVX-512 kernel for f32 where available).
+//!   products of batched inference; AVX-512 and AVX2 + FMA kernels for f32 where available).
 //! - [`Adam`] with [`AdamConfig`], and the step-decay learning-rate schedule [`StepDecay`].
 //! - Activations over slices: [`sigmoid_inplace`], [`tanh_inplace`] (fast vectorised f32,
 //!   exact f64).

@@ -23,13 +23,14 @@ use std::sync::atomic::{AtomicU8, Ordering};
 ///
 /// | kernel | `Auto` on AVX-512F | `Avx2` (or `Auto` on AVX2 + FMA) | `Fallback` |
 /// |---|---|---|---|
-/// | [`crate::gemm_rows`] (f32) | AVX-512 row kernel | faer's product | faer's product |
+/// | [`crate::gemm_rows`] (f32) | AVX-512 row kernel | AVX2 + FMA row kernel | faer's product |
 /// | [`crate::lstm_cell`] (f32) | AVX-512 cell kernel | portable loop built for AVX2 + FMA | portable loop |
 /// | [`crate::sigmoid_inplace`], [`crate::tanh_inplace`] (f32) | loop built for AVX2 + FMA | the same | portable loop |
 ///
 /// The AVX2 and portable loops are the same source code and give the same bits; the AVX-512
 /// kernels use their own polynomial and summation order (see the functions' docs for the
-/// accuracy). [`crate::gemm()`] always runs faer's product, which does its own run-time
+/// accuracy). The two row kernels give the same bits as each other (one FMA per term in
+/// increasing k), not those of faer's product. [`crate::gemm()`] always runs faer's product, which does its own run-time
 /// dispatch and is not affected.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum KernelPath {
@@ -147,7 +148,8 @@ pub(crate) fn allows_avx2() -> bool {
 
 /// The instruction set the f32 kernels of the calling thread use: `"avx512"` (AVX-512F
 /// kernels for [`crate::gemm_rows`] and [`crate::lstm_cell`], AVX2 loops for the activations),
-/// `"avx2"` (AVX2 + FMA loops) or `"fallback"` (portable loops only). Depends on the CPU and on
+/// `"avx2"` (AVX2 + FMA row kernel for [`crate::gemm_rows`], AVX2 + FMA loops for the rest) or
+/// `"fallback"` (portable loops and faer's product only). Depends on the CPU and on
 /// the [`KernelPath`] setting in force ([`with_kernel_path`], else [`set_kernel_path`], else
 /// `PCM_NUM_FORCE_FALLBACK`). The name of [`isa`].
 ///

@@ -8,7 +8,10 @@
 //! Tolerances:
 //! - `gemm_rows`: |SIMD − fallback| ≤ 2·(k + 2)·ε₃₂·Σ_l |A_il B_lj| (+ |C_ij| when
 //!   accumulating): twice the classical bound γ_k of a k-term sum in f32 in any order, since
-//!   the AVX-512 kernel (one FMA per term in increasing l) and faer sum in different orders.
+//!   the SIMD kernels (one FMA per term in increasing l) and faer sum in different orders. The
+//!   SIMD kernels (AVX-512 and AVX2) are also checked bit for bit against a scalar `mul_add`
+//!   chain in increasing l (so against each other) and for rows that do not depend on the
+//!   other rows (each row alone gives the same bits as inside the block).
 //! - `lstm_cell`: AVX2 and fallback run the same loop, so the bits agree; the AVX-512 kernel
 //!   (own polynomial, reciprocal estimate) within 2·10⁻⁶ of the fallback for h and
 //!   2·10⁻⁶·(1 + |c_{t−1}|) for c (each path is within 10⁻⁶ of the exact cell, tested in the
@@ -39,13 +42,26 @@ fn fill(n: usize, seed: u64, scale: f32) -> Vec<f32> {
         .collect()
 }
 
-/// The paths this CPU distinguishes, widest first (every comparison runs against the last).
+/// The paths this CPU distinguishes, widest first (every comparison runs against the
+/// fallback).
 fn simd_paths() -> Vec<KernelPath> {
     let mut paths = vec![KernelPath::Auto];
     if with_kernel_path(KernelPath::Auto, kernel_path) == "avx512" {
         paths.push(KernelPath::Avx2);
     }
     paths
+}
+
+/// Every SIMD path the CPU has, named explicitly (`Avx2` on an AVX2 + FMA CPU, and `Auto`
+/// where that is AVX-512), for the properties only the SIMD row kernels promise.
+fn simd_row_paths() -> Vec<KernelPath> {
+    [KernelPath::Auto, KernelPath::Avx2]
+        .into_iter()
+        .filter(|&p| {
+            let name = with_kernel_path(p, kernel_path);
+            name != "fallback" && (p == KernelPath::Avx2 || name == "avx512")
+        })
+        .collect()
 }
 
 #[test]
@@ -121,6 +137,88 @@ fn gemm_rows_simd_matches_fallback() {
                         }
                     }
                 }
+            }
+        }
+    }
+}
+
+/// The SIMD row kernels (AVX2, and AVX-512 where the CPU has it) over the same sizes as above:
+/// every element bit for bit the scalar chain `c ← a·b + c` (`f32::mul_add`) in increasing l,
+/// from 0 or from C, and every row alone (m = 1, A and C at that row) bit for bit the same
+/// row inside the block. Against a naive f64 product within 2·(k + 2)·ε₃₂·Σ |A_il B_lj|.
+#[test]
+fn gemm_rows_simd_rows_are_fma_chains_independent_of_the_other_rows() {
+    let paths = simd_row_paths();
+    eprintln!("SIMD row kernels checked: {paths:?}");
+    for path in paths {
+        with_kernel_path(path, || {
+            for &m in &[1usize, 2, 5, 6, 7, 11, 13] {
+                for &k in &SIZES[1..] {
+                    for &n in &SIZES[1..] {
+                        check_rows(path, m, k, n);
+                    }
+                }
+            }
+            // The LSTM surrogate's shapes (k = I + H = 209 or I = 9, n = 4H = 800) and a k
+            // over one inner block of either kernel.
+            for &(m, k, n) in &[(20, 209, 800), (7, 9, 800), (6, 300, 40)] {
+                check_rows(path, m, k, n);
+            }
+        });
+    }
+}
+
+fn check_rows(path: KernelPath, m: usize, k: usize, n: usize) {
+    let (lda, ldb, ldc) = (k + 3, n + 5, n + 2);
+    let a = fill(m * lda, (m * 1000 + k) as u64, 1.0);
+    let b = fill(k * ldb, (k * 1000 + n) as u64, 1.0);
+    let c0 = fill(m * ldc, 7, 1.0);
+    for acc in [false, true] {
+        let mut c = c0.clone();
+        gemm_rows(
+            View::with_stride(&a, m, k, lda),
+            View::with_stride(&b, k, n, ldb),
+            ViewMut::with_stride(&mut c, m, n, ldc),
+            acc,
+        );
+        for i in 0..m {
+            let mut alone = c0[i * ldc..(i + 1) * ldc].to_vec();
+            gemm_rows(
+                View::with_stride(&a[i * lda..], 1, k, lda),
+                View::with_stride(&b, k, n, ldb),
+                ViewMut::with_stride(&mut alone, 1, n, ldc),
+                acc,
+            );
+            for j in 0..ldc {
+                let (got, idx) = (c[i * ldc + j], i * ldc + j);
+                let what = format!("{path:?} m={m} k={k} n={n} acc={acc} ({i}, {j})");
+                if j >= n {
+                    assert_eq!(got.to_bits(), c0[idx].to_bits(), "outside C: {what}");
+                    assert_eq!(alone[j].to_bits(), c0[idx].to_bits(), "outside C: {what}");
+                    continue;
+                }
+                let (mut chain, mut want, mut mag) = if acc {
+                    (c0[idx], c0[idx] as f64, c0[idx].abs() as f64)
+                } else {
+                    (0.0f32, 0.0, 0.0)
+                };
+                for l in 0..k {
+                    let (x, y) = (a[i * lda + l], b[l * ldb + j]);
+                    chain = x.mul_add(y, chain);
+                    want += x as f64 * y as f64;
+                    mag += (x as f64 * y as f64).abs();
+                }
+                assert_eq!(
+                    got.to_bits(),
+                    chain.to_bits(),
+                    "chain {what}: {got} vs {chain}"
+                );
+                assert_eq!(got.to_bits(), alone[j].to_bits(), "alone {what}");
+                let tol = 2.0 * (k as f64 + 2.0) * f32::EPSILON as f64 * mag;
+                assert!(
+                    (got as f64 - want).abs() <= tol,
+                    "f64 {what}: {got} vs {want}"
+                );
             }
         }
     }

@@ -340,7 +340,7 @@ mod tests {
 
     /// The real network size (H = 200) for batch sizes around the thread split (batches of
     /// ≥ 2·PAR_MIN_ARMS arms are split in blocks when rayon has several threads) and the
-    /// 5-row tiles of the product: every arm of a batch follows the same arm stepped alone.
+    /// 5- and 6-row tiles of the product: every arm of a batch follows the same arm stepped alone.
     #[test]
     fn batches_around_the_block_split_match_single_arms() {
         let m = Arc::new(SurrogateModel::untrained(Variant::Narx, 200, 5));

@@ -552,7 +552,8 @@ mod tests {
     }
 
     /// The inference path at the real size (H = 200: full 80-column panels of the product and
-    /// the 8-lane tail of the fused cell) for batch sizes around the 5-row tiles: every window
+    /// the 8-lane tail of the fused cell) for batch sizes around the 5-row (AVX-512) and 6-row
+    /// (AVX2) tiles of the product: every window
     /// of a batch equals the same window alone, and the f64 training-workspace forward (faer
     /// products, exact activations), within 1e-5.
     #[test]
