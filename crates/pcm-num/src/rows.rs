@@ -292,7 +292,8 @@ mod x86 {
                         1 => panel::<1>(m, kl, a, lda, b, ldb, c, ldc, last, acc_b),
                         2 => panel::<2>(m, kl, a, lda, b, ldb, c, ldc, last, acc_b),
                         3 => panel::<3>(m, kl, a, lda, b, ldb, c, ldc, last, acc_b),
-                        _ => panel::<4>(m, kl, a, lda, b, ldb, c, ldc, last, acc_b),
+                        4 => panel::<4>(m, kl, a, lda, b, ldb, c, ldc, last, acc_b),
+                        _ => panel::<5>(m, kl, a, lda, b, ldb, c, ldc, last, acc_b),
                     }
                 }
                 l0 += kl;
