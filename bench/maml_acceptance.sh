@@ -6,16 +6,24 @@
 #
 #   bench/maml_acceptance.sh OUT_DIR [UPDATES]
 #
+# SEEDS="S1 S2 …" draws the held-out targets from other seeds (default: the four of rounds 1
+# and 2, 131301–131304); MAML_DIR=DIR skips the pipeline and adapts from DIR's checkpoint.
+#
 # Needs `cargo build --release --bin pcm` and
-# `cargo build --release -p pcm-maml --example maml_heldout`.
+# `cargo build --release -p pcm-maml --example maml_heldout` (in $CARGO_TARGET_DIR if set).
 set -euo pipefail
 out=${1:?usage: bench/maml_acceptance.sh OUT_DIR [UPDATES]}
 updates=${2:-100}
 root=$(cd "$(dirname "$0")/.." && pwd)
-pcm=$root/target/release/pcm
-heldout=$root/target/release/examples/maml_heldout
+target=${CARGO_TARGET_DIR:-$root/target}
+pcm=$target/release/pcm
+heldout=$target/release/examples/maml_heldout
 mkdir -p "$out"
 cd "$out"
+seeds=${SEEDS:-131301 131302 131303 131304}
+if [[ ${REUSE:-0} == 1 && -f meta/policy.json && -d surrogate ]]; then
+  echo "reusing the pipeline in $out"
+else
 t0=$(date +%s.%N)
 "$pcm" babble --out babble.csv > babble.log 2>&1
 t1=$(date +%s.%N)
@@ -29,9 +37,13 @@ t = [float(x) for x in sys.argv[1:]]
 print(f"babble {t[1]-t[0]:.1f} s, train-dynamics {t[2]-t[1]:.1f} s, meta-train {t[3]-t[2]:.1f} s, "
       f"pipeline {t[3]-t[0]:.1f} s = {(t[3]-t[0])/60:.2f} min")
 PY
+fi
 iters=$(python3 -c "import json;print(json.load(open('meta/policy.json'))['iteration'])")
-for seed in 131301 131302 131303 131304; do
+logs=()
+for seed in $seeds; do
   "$heldout" dir=meta dynamics=surrogate iterations="$iters" updates="$updates" tasks=20 \
     random=1 paper=0 heldout_seed=$seed > "heldout-$seed.log" 2>&1
+  logs+=("heldout-$seed.log")
 done
-python3 "$root/bench/maml_heldout_pool.py" heldout-*.log | tee pooled.txt
+python3 "$root/bench/maml_heldout_pool.py" "${logs[@]}" | tee "pooled-${seeds// /-}.txt"
+
