@@ -2,7 +2,9 @@
 //! batched LSTM inference (A: B windows × (I+H), B: the (I+H) × 4H weights).
 //!
 //! For `f32` on x86-64 this is a register-blocked kernel that reads B in place (row-major, no
-//! packing per call: B is reused across calls and stays in the L2 cache), chosen at run time:
+//! packing per call: B is reused across calls and stays in cache; the LSTM's 209 × 800 f32
+//! weights, 670 KB, fit a 1–2 MiB L2 but not Zen 3's 512 KiB, where they come from L3), chosen
+//! at run time:
 //!
 //! - with AVX-512F: tiles of 5 rows × 80 columns (25 accumulators of 16 lanes), one broadcast
 //!   of A and five loads of B per k; the inner dimension in blocks of ≤ 112 so that one block
