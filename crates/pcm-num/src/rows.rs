@@ -552,12 +552,12 @@ mod tests {
             .collect()
     }
 
-    /// Every row count of the tiles (5 rows for AVX-512, 4 for AVX2) and every column tail of
-    /// the panels (80 and 24 columns), with strided operands, against a sequential f64 sum, on
-    /// every path this CPU has (`Auto`, `Avx2`, `Fallback`: faer's product). On the SIMD
-    /// kernels, also bit for bit against a scalar chain of `f32::mul_add` in increasing k, and
-    /// the result of a row is independent of the other rows (a row block gives bit-identical
-    /// rows).
+    /// Every row count of the tiles (5 rows for AVX-512, 6 for AVX2) and every column tail of
+    /// the panels (80 and 16 columns; k past the AVX2 block of 256), with strided operands,
+    /// against a sequential f64 sum, on every path this CPU has (`Auto`, `Avx2`, `Fallback`:
+    /// faer's product). On the SIMD kernels, also bit for bit against a scalar chain of
+    /// `f32::mul_add` in increasing k, and the result of a row is independent of the other rows
+    /// (a row block gives bit-identical rows).
     #[test]
     fn matches_a_naive_product_for_all_tails_and_strides() {
         for path in [KernelPath::Auto, KernelPath::Avx2, KernelPath::Fallback] {
