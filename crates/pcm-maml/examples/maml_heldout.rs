@@ -8,11 +8,12 @@
 //! cargo run --release -p pcm-maml --example maml_heldout -- dir=DIR [dynamics=twin|twin:PLANT.toml|SURROGATE_DIR]
 //!     [plant=twin|twin:PLANT.toml]
 //!     [iterations=300] [updates=100] [tasks=20] [random=1] [paper=1] [heldout_seed=999999]
-//!     [train='TOML of MamlConfig fields'] [adapt='TOML of AdaptConfig fields']
+//!     [trace=0|1] [train='TOML of MamlConfig fields'] [adapt='TOML of AdaptConfig fields']
 //! ```
 //!
 //! `train` applies to a new run only (a resumed run keeps its checkpoint's configuration);
 //! `reward=squared|distance` changes the adaptation environment's reward from the run's.
+//! `trace=1` prints each adapted policy's evaluation episode: mean actions and commanded pressures.
 
 use pcm_env::{DynamicsSource, Task, TaskDistribution, VecEnv, PAPER_TASK_1, PAPER_TASK_2};
 use pcm_maml::{adapt, run_training, AdaptConfig, GaussianMlp, MamlConfig, MamlError, Trainer};
@@ -50,6 +51,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let n_tasks: usize = get("tasks", "20").parse()?;
     let with_random = get("random", "1") == "1";
     let with_paper = get("paper", "1") == "1";
+    let trace_policy = get("trace", "0") == "1";
     let backend = DynamicsSource::open(&get("dynamics", "twin"), TwinConfig::default())?;
     let twin = DynamicsSource::open(&get("plant", "twin"), TwinConfig::default())?;
     let make = |n: usize| -> Result<_, MamlError> { Ok(backend.batch(n)?) };
@@ -122,6 +124,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     ..acfg.clone()
                 };
                 let s = adapt(&mut pol, &mut env, &mut ev, &c, |_| {})?;
+                if trace_policy {
+                    // The adapted mean policy's evaluation episode: its unclipped mean actions
+                    // and the commanded pressures they lead to (kPa), step by step.
+                    let r = pcm_maml::rollout(&mut ev, &pol, 7, pcm_maml::ActionMode::Mean)?;
+                    for t in 0..r.horizon {
+                        let a = &r.actions[t * r.act_dim..(t + 1) * r.act_dim];
+                        println!(
+                            "  t {t} mean action {:?} command {:?}",
+                            a.iter()
+                                .map(|v| (v * 100.0).round() / 100.0)
+                                .collect::<Vec<_>>(),
+                            r.commands[t].map(|u| u.round())
+                        );
+                    }
+                }
                 let mut tw = VecEnv::new(twin.batch(1)?, cfg.env, &[*task])?;
                 let (_, e_twin, _) = pcm_maml::adapt::evaluate(&pol, &mut tw, 7)?;
                 let o = Outcome {
