@@ -7,7 +7,8 @@
 #   bench/maml_acceptance.sh OUT_DIR [UPDATES]
 #
 # SEEDS="S1 S2 …" draws the held-out targets from other seeds (default: the four of rounds 1
-# and 2, 131301–131304); MAML_DIR=DIR skips the pipeline and adapts from DIR's checkpoint.
+# and 2, 131301–131304); REUSE=1 skips the pipeline when OUT_DIR already holds its surrogate
+# and checkpoint (a second set of seeds on the same pipeline).
 #
 # Needs `cargo build --release --bin pcm` and
 # `cargo build --release -p pcm-maml --example maml_heldout` (in $CARGO_TARGET_DIR if set).

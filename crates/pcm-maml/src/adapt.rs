@@ -7,6 +7,8 @@
 //! steps meta-training optimised, with their step sizes, normalisation and log-std), so the
 //! procedure that is measured is the one that was meta-trained; the rest use the configured
 //! optimiser (Adam, as in the paper, or SGD), as do all updates from a random initialisation.
+//! Those steps also descend a saturation penalty ([`saturation_penalty`]) that keeps the means
+//! within what the arm can apply, so the exploration noise keeps seeing every muscle.
 //! After every update the mean-action policy is evaluated on one episode: its final error
 //! x_H − x* is the SPEC §8 metric.
 //!
@@ -137,6 +139,14 @@ pub struct AdaptConfig {
     /// in pairs with opposite exploration noise, which cancels much of the 20-trajectory
     /// gradient's noise near the target.
     pub antithetic: bool,
+    /// c of the saturation penalty ([`saturation_penalty`]), added to the optimizer's steps
+    /// (not to the learned inner steps, which meta-training optimised without it; 0: off).
+    /// It pulls means that reach past the action clip or the pressure clamp back to the edge
+    /// of what the arm can apply, where exploration noise can feel the reward again: without
+    /// it a muscle whose mean sits at −0.7 below vented never moves, and the error stays on a
+    /// plateau 5–10 mm from the target. Default 0.1, chosen on the tuning targets among 0.01,
+    /// 0.05, 0.1, 0.3, 1 and 10 (bench/results/maml-adapt.md, round 4).
+    pub saturation_penalty: f64,
     /// Seed of the sampling noise and the environment noise.
     pub seed: u64,
 }
@@ -170,6 +180,7 @@ impl Default for AdaptConfig {
             inner_update: true,
             reward: Some(RewardKind::Distance),
             antithetic: false,
+            saturation_penalty: 0.1,
             seed: 0,
         }
     }
@@ -179,11 +190,13 @@ impl AdaptConfig {
     /// The adaptation the plant fine-tuning ([`crate::plant::FinetuneConfig`]) was tuned and
     /// measured with (bench/results/lab): the defaults before the natural step, Adam at η and
     /// the environment's own reward (eq. 18). The plant procedures keep it until they are
-    /// measured again with [`Optimizer::Natural`] and the distance reward.
+    /// measured again with [`Optimizer::Natural`], the distance reward and the saturation
+    /// penalty.
     pub fn measured_on_plants() -> Self {
         Self {
             optimizer: Optimizer::Adam,
             reward: None,
+            saturation_penalty: 0.0,
             ..Self::default()
         }
     }
@@ -245,6 +258,13 @@ impl AdaptConfig {
                 "natural_damping",
                 self.natural_damping.to_string(),
                 "a finite value ≥ 0",
+            );
+        }
+        if !(self.saturation_penalty.is_finite() && self.saturation_penalty >= 0.0) {
+            return bad(
+                "saturation_penalty",
+                self.saturation_penalty.to_string(),
+                "a finite value ≥ 0 (0: off)",
             );
         }
         if !(self.shrink.is_finite() && self.shrink > 0.0 && self.shrink <= 1.0) {
@@ -529,9 +549,11 @@ impl<T: Float> Adapter<T> {
 
     /// One update on trajectories sampled with `pol`: returns, baseline, advantages
     /// ([`AdaptConfig::advantage_norm`]), ∇L_in, then for the first K updates the learned inner
-    /// step ([`InnerUpdate::apply`], with its own normalisation), then the SGD step θ − α∇L_in
-    /// for the first `sgd_first` updates (or always with [`Optimizer::Sgd`]) and Adam otherwise,
-    /// all scaled by the shrinks so far; then the log-std of the next update. A non-finite loss
+    /// step ([`InnerUpdate::apply`], with its own normalisation); every later step is taken on
+    /// g = ∇L_in + ∇P, P the [`saturation_penalty`] with c = [`AdaptConfig::saturation_penalty`]:
+    /// the SGD step θ − αg for the first `sgd_first` updates (or always with
+    /// [`Optimizer::Sgd`]), else the natural step or Adam on g, all scaled by the shrinks so
+    /// far; then the log-std of the next update. A non-finite loss
     /// or gradient never reaches the policy: the step is skipped (returns `false`) and the
     /// schedule still advances.
     pub fn update(&mut self, pol: &mut GaussianMlp<T>, batch: &Rollout) -> Result<bool, MamlError> {
@@ -554,7 +576,13 @@ impl<T: Float> Adapter<T> {
                 .with_reward(kind, ADAPT_REWARD_SCALE_MM)
                 .to_samples::<T>(c.gamma, c.gae_lambda, norm)?,
         };
-        let inner = inner_eval(pol, &samples)?;
+        let mut inner = inner_eval(pol, &samples)?;
+        if learned.is_none() && c.saturation_penalty > 0.0 {
+            let (_, gp) = saturation_penalty(pol, &inner.fwd, batch, c.saturation_penalty)?;
+            for (g, p) in inner.grad.iter_mut().zip(&gp) {
+                *g += *p;
+            }
+        }
         let finite = inner.loss.is_finite() && pcm_num::all_finite(&inner.grad);
         if finite {
             if let Some((i, k)) = learned {
@@ -575,6 +603,37 @@ impl<T: Float> Adapter<T> {
         self.schedule(pol);
         Ok(finite)
     }
+}
+
+/// The saturation penalty at the batch's observations and its gradient:
+///
+/// ```text
+/// P(θ) = (c / 2N) Σ_n Σ_k s_nk² / σ_k²,   ∂P/∂μ_nk = c s_nk / (N σ_k²)
+/// ```
+///
+/// with s = [`Rollout::mean_saturation`] of the means μ(s_n; θ) in `fwd` (s has slope 1 in μ
+/// where it is not 0) and σ held fixed: the gradient moves only the means (its log-std block
+/// is zero). Σ_k s_nk² / 2σ_k² is the KL from π(·|s_n) to the same Gaussian at the
+/// nearest mean the arm can apply, so c weighs it against the policy-gradient loss in the
+/// units of the natural step's trust region.
+pub fn saturation_penalty<T: Float>(
+    pol: &GaussianMlp<T>,
+    fwd: &crate::policy::Forward<T>,
+    batch: &Rollout,
+    c: f64,
+) -> Result<(f64, Vec<T>), MamlError> {
+    let k = pol.arch().act_dim;
+    let s = batch.mean_saturation(&fwd.mu);
+    let inv_n = c / fwd.n.max(1) as f64;
+    let mut p = 0.0;
+    let mut dmu = vec![T::ZERO; s.len()];
+    for (i, (&si, d)) in s.iter().zip(dmu.iter_mut()).enumerate() {
+        let iv = fwd.inv_var[i % k].to_f64();
+        let sv = si.to_f64();
+        p += 0.5 * inv_n * sv * sv * iv;
+        *d = T::from_f64(inv_n * sv * iv);
+    }
+    Ok((p, pol.mean_grad(fwd, dmu)?))
 }
 
 /// The natural-gradient step of [`Optimizer::Natural`] from the inner evaluation at `pol`:
@@ -854,6 +913,92 @@ mod tests {
             let o = pol.log_std_offset();
             assert_eq!(&p[o..], &pol.params()[o..]);
         }
+    }
+
+    /// [`small_policy`] with its output biases pushing muscle 0 below vented and muscle 1 past
+    /// the action clip: both means sit in dead zones from the first step on.
+    fn saturating_policy() -> GaussianMlp<f64> {
+        let mut pol = small_policy();
+        let (_, b, _) = pol
+            .blocks()
+            .into_iter()
+            .find(|(n, _, _)| n == "layers.1.bias")
+            .unwrap();
+        pol.params_mut()[b] = -1.5;
+        pol.params_mut()[b + 1] = 2.0;
+        pol
+    }
+
+    #[test]
+    fn saturation_penalty_gradient_matches_central_differences() {
+        // P(θ) = (c/2N) Σ s²/σ² with s the means' reach past the clamp: ∂P/∂θ by backprop
+        // against central differences of P in f64, every parameter of the means (σ is held:
+        // the penalty moves only the means, its log-std block is zero).
+        let pol = saturating_policy();
+        let mut env = small_env(4);
+        let batch = rollout(&mut env, &pol, 3, ActionMode::Sample(5)).unwrap();
+        let n = batch.n_traj * batch.horizon;
+        let c = 2.0;
+        let p_at = |theta: &[f64]| {
+            let q = pol.with_params(theta.to_vec()).unwrap();
+            let fwd = q.forward(&batch.obs, n).unwrap();
+            saturation_penalty(&q, &fwd, &batch, c).unwrap()
+        };
+        let (p, g) = p_at(pol.params());
+        assert!(p > 0.1, "the policy should start in dead zones: P = {p}");
+        let o = pol.log_std_offset();
+        assert!(g[o..].iter().all(|&v| v == 0.0));
+        let h = 1e-6;
+        let mut err2 = 0.0;
+        let mut norm2 = 0.0;
+        for i in 0..o {
+            let mut t = pol.params().to_vec();
+            t[i] += h;
+            let up = p_at(&t).0;
+            t[i] -= 2.0 * h;
+            let down = p_at(&t).0;
+            let fd = (up - down) / (2.0 * h);
+            err2 += (fd - g[i]).powi(2);
+            norm2 += g[i] * g[i];
+        }
+        let rel = (err2 / norm2).sqrt();
+        assert!(rel < 1e-6, "relative error {rel:e}");
+    }
+
+    #[test]
+    fn the_saturation_penalty_pulls_means_out_of_the_dead_zones() {
+        // Five natural-gradient updates from a policy whose means start past the clamp: with
+        // the penalty the mean policy's saturation falls well below where it started and
+        // below the same updates' without it (whose policy gradient cannot see the clamped
+        // muscles at all).
+        let start = saturating_policy();
+        let saturation = |pol: &GaussianMlp<f64>| {
+            let mut ev = small_env(1);
+            let r = rollout(&mut ev, pol, 7, ActionMode::Mean).unwrap();
+            let fwd = pol.forward(&r.obs, r.horizon).unwrap();
+            r.mean_saturation(&fwd.mu)
+                .iter()
+                .map(|s| s * s)
+                .sum::<f64>()
+        };
+        let run = |c: f64| {
+            let cfg = AdaptConfig {
+                trajectories: 6,
+                saturation_penalty: c,
+                ..AdaptConfig::default()
+            };
+            let mut pol = start.clone();
+            let mut adapter = Adapter::new(&cfg, &mut pol).unwrap();
+            let mut env = small_env(cfg.trajectories);
+            for u in 0..5 {
+                let batch = rollout(&mut env, &pol, u, ActionMode::Sample(100 + u)).unwrap();
+                assert!(adapter.update(&mut pol, &batch).unwrap());
+            }
+            saturation(&pol)
+        };
+        let (before, off, on) = (saturation(&start), run(0.0), run(1.0));
+        assert!(on < 0.5 * before, "before {before}, with the penalty {on}");
+        assert!(on < 0.5 * off, "without {off}, with the penalty {on}");
     }
 
     fn small_policy() -> GaussianMlp<f64> {

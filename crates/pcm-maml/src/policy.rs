@@ -505,6 +505,22 @@ impl<T: Float> GaussianMlp<T> {
         Backward { deltas, errors }
     }
 
+    /// The gradient ∂L/∂θ of any loss L(μ) of the means at `fwd`'s observations, given
+    /// `dl_dmu` = ∂L/∂μ (N × act_dim): plain backprop, ∂L/∂W_l = δ_lᵀ h_{l−1}, ∂L/∂b_l = Σ_n δ_l
+    /// (zero on the log-std block).
+    pub fn mean_grad(&self, fwd: &Forward<T>, dl_dmu: Vec<T>) -> Result<Vec<T>, MamlError> {
+        if dl_dmu.len() != fwd.n * self.arch.act_dim {
+            return Err(MamlError::Shape {
+                what: "∂L/∂μ",
+                expected: fwd.n * self.arch.act_dim,
+                got: dl_dmu.len(),
+            });
+        }
+        let mut grad = vec![T::ZERO; self.params.len()];
+        self.backprop(fwd, dl_dmu, &mut grad, false);
+        Ok(grad)
+    }
+
     /// [`Self::backprop`] without keeping the errors, in the buffers `d` (holding δ_L = ∂L/∂μ
     /// on entry; overwritten) and `e`: the same gradient, bit for bit.
     fn backprop_plain(&self, fwd: &Forward<T>, d: &mut Vec<T>, e: &mut Vec<T>, grad: &mut [T]) {

@@ -52,8 +52,14 @@ pub struct Rollout {
     pub positions: Vec<Position>,
     /// Commanded pressures after each step (kPa), B·H.
     pub commands: Vec<pcm_core::Pressures>,
+    /// Commanded pressures after each trajectory's reset, before its first step (kPa), B.
+    pub start_commands: Vec<pcm_core::Pressures>,
     /// Target of each trajectory, B.
     pub targets: Vec<Position>,
+    /// Δu_max of the environment (kPa per unit action).
+    pub delta_u_max_kpa: f64,
+    /// p_max of the arm (kPa): commands are clamped to [0, p_max].
+    pub p_max_kpa: f64,
 }
 
 /// splitmix64 finaliser: a well-mixed 64-bit value from `x`.
@@ -101,7 +107,10 @@ impl Rollout {
             rewards: Vec::new(),
             positions: Vec::new(),
             commands: Vec::new(),
+            start_commands: Vec::new(),
             targets: Vec::new(),
+            delta_u_max_kpa: first.delta_u_max_kpa,
+            p_max_kpa: first.p_max_kpa,
         };
         for p in parts {
             all.n_traj += p.n_traj;
@@ -110,9 +119,48 @@ impl Rollout {
             all.rewards.extend(&p.rewards);
             all.positions.extend(&p.positions);
             all.commands.extend(&p.commands);
+            all.start_commands.extend(&p.start_commands);
             all.targets.extend(&p.targets);
         }
         Some(all)
+    }
+
+    /// The commanded pressure u of sample n = b·H + t before its step (kPa): the reset's
+    /// command at t = 0, else the command after step t − 1.
+    pub fn command_before(&self, n: usize) -> pcm_core::Pressures {
+        let (b, t) = (n / self.horizon, n % self.horizon);
+        if t == 0 {
+            self.start_commands[b]
+        } else {
+            self.commands[n - 1]
+        }
+    }
+
+    /// How far each mean action `mu` (N × 6, the policy's means at this rollout's
+    /// observations) reaches past what the arm can apply, in action units: with u the
+    /// command before the step,
+    ///
+    /// ```text
+    /// lo = max(−1, −u/Δu_max),  hi = min(1, (p_max − u)/Δu_max),  s = μ − clamp(μ, lo, hi)
+    /// ```
+    ///
+    /// The step applies u + Δu_max·clamp(μ, lo, hi) for any μ (the action clip and the pressure
+    /// clamp of SPEC §6), so a mean with s ≠ 0 sits in a dead zone: small changes of it change
+    /// nothing, and exploration noise smaller than |s| never reaches the applied pressure.
+    pub fn mean_saturation<T: Float>(&self, mu: &[T]) -> Vec<T> {
+        let k = self.act_dim;
+        let du = self.delta_u_max_kpa;
+        let mut s = vec![T::ZERO; mu.len()];
+        for (n, (sn, mn)) in s.chunks_mut(k).zip(mu.chunks(k)).enumerate() {
+            let u = self.command_before(n);
+            for j in 0..k {
+                let lo = f64::max(-1.0, -u[j] / du);
+                let hi = f64::min(1.0, (self.p_max_kpa - u[j]) / du);
+                let m = mn[j].to_f64();
+                sn[j] = T::from_f64(m - m.clamp(lo, hi.max(lo)));
+            }
+        }
+        s
     }
 
     /// The same trajectories with every reward recomputed from the measured position after
@@ -191,6 +239,9 @@ pub fn rollout<B: BatchDynamics, T: Float>(
     let mut rew = vec![0.0; nb];
     env.reset_all(Some(env_seed), &mut ob).map_err(env_err)?;
     let mut out = Rollout {
+        start_commands: env.commands().to_vec(),
+        delta_u_max_kpa: env.config().delta_u_max_kpa,
+        p_max_kpa: env.dynamics().p_max(),
         n_traj: nb,
         horizon: h,
         obs_dim: d,
@@ -248,6 +299,68 @@ mod tests {
     use super::*;
     use pcm_env::ParBatch;
     use pcm_twin::Twin;
+
+    #[test]
+    fn mean_saturation_is_how_far_a_mean_reaches_past_what_the_arm_applies() {
+        // One trajectory of two steps, Δu_max = 100 kPa, p_max = 600 kPa.
+        let r = Rollout {
+            n_traj: 1,
+            horizon: 2,
+            obs_dim: 6,
+            act_dim: 6,
+            obs: vec![0.0; 12],
+            actions: vec![0.0; 12],
+            rewards: vec![0.0; 2],
+            positions: vec![[0.0; 3]; 2],
+            commands: vec![[0.0, 0.0, 0.0, 0.0, 0.0, 600.0], [0.0; 6]],
+            start_commands: vec![[0.0, 600.0, 300.0, 50.0, 590.0, 300.0]],
+            targets: vec![[0.0; 3]],
+            delta_u_max_kpa: 100.0,
+            p_max_kpa: 600.0,
+        };
+        assert_eq!(r.command_before(0), r.start_commands[0]);
+        assert_eq!(r.command_before(1), r.commands[0]);
+        let mu = [
+            // t = 0: below a vented muscle, above a full one, past the action clip, past
+            // u = 50 kPa's floor of −0.5, inside (0.05 < 0.1 of headroom), inside.
+            -0.7, 0.4, 1.5, -0.8, 0.05, -0.2, //
+            // t = 1 (after the commands of step 0): inside, below vented, …, above full.
+            0.3, -0.1, 0.0, 0.0, 0.0, 0.2,
+        ];
+        let s = r.mean_saturation(&mu);
+        let want = [
+            -0.7, 0.4, 0.5, -0.3, 0.0, 0.0, //
+            0.0, -0.1, 0.0, 0.0, 0.0, 0.2,
+        ];
+        for (i, (a, b)) in s.iter().zip(&want).enumerate() {
+            assert!((a - b).abs() < 1e-12, "component {i}: {a} vs {b}");
+        }
+        // A rollout records the reset's commands (vented) and the limits it ran under.
+        let pol = GaussianMlp::<f64>::init(
+            crate::Arch {
+                obs_dim: 6,
+                hidden: vec![4],
+                act_dim: 6,
+            },
+            -1.0,
+            3,
+        )
+        .unwrap();
+        let mut env = VecEnv::new(
+            ParBatch::new(Twin::default(), 3),
+            pcm_env::EnvConfig::default(),
+            &[pcm_env::PAPER_TASK_1; 3],
+        )
+        .unwrap();
+        let r = rollout(&mut env, &pol, 1, ActionMode::Sample(2)).unwrap();
+        assert_eq!(r.start_commands, vec![[0.0; 6]; 3]);
+        assert_eq!((r.delta_u_max_kpa, r.p_max_kpa), (100.0, 600.0));
+        let both = Rollout::concat(&[r.clone(), r.clone()]).unwrap();
+        assert_eq!(both.start_commands.len(), 6);
+        // Trajectory 3 is the second part's first: its step 2 follows that part's command 1.
+        assert_eq!(both.command_before(3 * r.horizon + 2), r.commands[1]);
+        assert_eq!(both.command_before(3 * r.horizon), [0.0; 6]);
+    }
 
     #[test]
     fn concat_keeps_every_trajectory_in_order() {
