@@ -86,12 +86,21 @@ fn adaptation(c: &mut Criterion) {
         })
     });
     let sur = Surrogate::new(SurrogateModel::untrained(Variant::Narx, 200, 1));
-    // The default (natural-gradient) updates, and the paper's Adam for the ratio.
+    // The default (natural-gradient) updates, the paper's Adam for the ratio, and the default
+    // without the saturation penalty (its cost: one more backprop per update).
     let adam = AdaptConfig {
         optimizer: pcm_maml::Optimizer::Adam,
         ..cfg.clone()
     };
-    for (name, cfg) in [("lstm_surrogate", &cfg), ("lstm_surrogate_adam", &adam)] {
+    let no_penalty = AdaptConfig {
+        saturation_penalty: 0.0,
+        ..cfg.clone()
+    };
+    for (name, cfg) in [
+        ("lstm_surrogate", &cfg),
+        ("lstm_surrogate_adam", &adam),
+        ("lstm_surrogate_no_saturation_penalty", &no_penalty),
+    ] {
         g.bench_function(name, |b| {
             b.iter(|| {
                 pool.install(|| {
