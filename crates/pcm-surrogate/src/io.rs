@@ -278,6 +278,7 @@ pub fn save(model: &SurrogateModel, dir: &Path) -> Result<(), SurrogateError> {
                 message: e.to_string(),
             }
         })?;
+    let bytes = canonical_header(bytes);
     write_atomic(&wpath, |w| w.write_all(&bytes)).map_err(io_err(&wpath))?;
     let jpath = dir.join(JSON_FILE);
     let json = serde_json::to_vec_pretty(&model.meta).map_err(|cause| SurrogateError::Json {
@@ -290,6 +291,39 @@ pub fn save(model: &SurrogateModel, dir: &Path) -> Result<(), SurrogateError> {
     })
     .map_err(io_err(&jpath))?;
     Ok(())
+}
+
+/// The same safetensors file with its JSON header's keys in sorted order, so that a model
+/// saves to the same bytes every time: `safetensors::serialize` takes the metadata as a
+/// `HashMap`, whose order changes from process to process. The header keeps its length (the
+/// same keys and values; padded with spaces to the same 8-byte multiple), so the tensor data
+/// and every offset stay where they were. Anything unexpected returns the bytes as they came.
+fn canonical_header(bytes: Vec<u8>) -> Vec<u8> {
+    let Some(n) = bytes
+        .get(..8)
+        .and_then(|b| <[u8; 8]>::try_from(b).ok())
+        .map(u64::from_le_bytes)
+        .and_then(|n| usize::try_from(n).ok())
+    else {
+        return bytes;
+    };
+    let Some(header) = bytes.get(8..8 + n) else {
+        return bytes;
+    };
+    // serde_json's map is a BTreeMap (no `preserve_order`): parsing sorts every object's keys.
+    let sorted = match serde_json::from_slice::<serde_json::Value>(header) {
+        Ok(v) => v.to_string().into_bytes(),
+        Err(_) => return bytes,
+    };
+    if sorted.len() > n {
+        return bytes;
+    }
+    let mut out = Vec::with_capacity(bytes.len());
+    out.extend_from_slice(&bytes[..8]);
+    out.extend_from_slice(&sorted);
+    out.resize(8 + n, b' ');
+    out.extend_from_slice(&bytes[8 + n..]);
+    out
 }
 
 fn format_err(path: &Path, message: String) -> SurrogateError {

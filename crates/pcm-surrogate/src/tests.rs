@@ -206,6 +206,30 @@ fn saved_model(dir: &Path) -> SurrogateModel {
 }
 
 #[test]
+fn a_model_saves_to_the_same_bytes_every_time() {
+    // The weights file's header lists its metadata in sorted order, whatever order the
+    // HashMap handed to safetensors had (a fresh random order per map: eight saves of two keys
+    // agree by chance once in 128).
+    let m = SurrogateModel::untrained(Variant::Narx, 6, 11);
+    let files: Vec<Vec<u8>> = (0..8)
+        .map(|_| {
+            let dir = tempfile::tempdir().unwrap();
+            io::save(&m, dir.path()).unwrap();
+            assert!(io::load(dir.path()).is_ok());
+            std::fs::read(dir.path().join(io::WEIGHTS_FILE)).unwrap()
+        })
+        .collect();
+    assert!(files.iter().all(|f| f == &files[0]));
+    let n = u64::from_le_bytes(files[0][..8].try_into().unwrap()) as usize;
+    assert_eq!(n % 8, 0);
+    let header = std::str::from_utf8(&files[0][8..8 + n]).unwrap();
+    assert!(
+        header.starts_with(r#"{"__metadata__":{"format":"pt","pcm_format":"#),
+        "{header}"
+    );
+}
+
+#[test]
 fn save_load_round_trip_reproduces_predictions() {
     let dir = tempfile::tempdir().unwrap();
     let m = saved_model(dir.path());
