@@ -300,6 +300,20 @@ mod tests {
     use pcm_env::ParBatch;
     use pcm_twin::Twin;
 
+    /// A 6 → 4 → 6 policy, log-std −1, seed 3.
+    fn tiny_policy() -> GaussianMlp<f64> {
+        GaussianMlp::<f64>::init(
+            crate::Arch {
+                obs_dim: 6,
+                hidden: vec![4],
+                act_dim: 6,
+            },
+            -1.0,
+            3,
+        )
+        .unwrap()
+    }
+
     #[test]
     fn mean_saturation_is_how_far_a_mean_reaches_past_what_the_arm_applies() {
         // One trajectory of two steps, Δu_max = 100 kPa, p_max = 600 kPa.
@@ -336,16 +350,7 @@ mod tests {
             assert!((a - b).abs() < 1e-12, "component {i}: {a} vs {b}");
         }
         // A rollout records the reset's commands (vented) and the limits it ran under.
-        let pol = GaussianMlp::<f64>::init(
-            crate::Arch {
-                obs_dim: 6,
-                hidden: vec![4],
-                act_dim: 6,
-            },
-            -1.0,
-            3,
-        )
-        .unwrap();
+        let pol = tiny_policy();
         let mut env = VecEnv::new(
             ParBatch::new(Twin::default(), 3),
             pcm_env::EnvConfig::default(),
@@ -364,16 +369,7 @@ mod tests {
 
     #[test]
     fn concat_keeps_every_trajectory_in_order() {
-        let pol = GaussianMlp::<f64>::init(
-            crate::Arch {
-                obs_dim: 6,
-                hidden: vec![4],
-                act_dim: 6,
-            },
-            -1.0,
-            3,
-        )
-        .unwrap();
+        let pol = tiny_policy();
         let task = [pcm_env::PAPER_TASK_1];
         let mut env =
             VecEnv::new(ParBatch::new(Twin::default(), 1), Default::default(), &task).unwrap();
