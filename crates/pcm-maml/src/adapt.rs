@@ -143,9 +143,9 @@ pub struct AdaptConfig {
     /// (not to the learned inner steps, which meta-training optimised without it; 0: off).
     /// It pulls means that reach past the action clip or the pressure clamp back to the edge
     /// of what the arm can apply, where exploration noise can feel the reward again: without
-    /// it a muscle whose mean sits at −0.7 below vented never moves, and the error stays on a
-    /// plateau 5–10 mm from the target. Default 0.1, chosen on the tuning targets among 0.01,
-    /// 0.05, 0.1, 0.3, 1 and 10 (bench/results/maml-adapt.md, round 4).
+    /// it a muscle whose mean sits at −0.7 below vented never moves, and the error stalls
+    /// 4–20 mm from the target. Default 0.1, chosen on the tuning targets among 0.01, 0.05,
+    /// 0.1, 0.3, 1 and 10 (bench/results/maml-adapt.md, round 4).
     pub saturation_penalty: f64,
     /// Seed of the sampling noise and the environment noise.
     pub seed: u64,
@@ -553,9 +553,8 @@ impl<T: Float> Adapter<T> {
     /// g = ∇L_in + ∇P, P the [`saturation_penalty`] with c = [`AdaptConfig::saturation_penalty`]:
     /// the SGD step θ − αg for the first `sgd_first` updates (or always with
     /// [`Optimizer::Sgd`]), else the natural step or Adam on g, all scaled by the shrinks so
-    /// far; then the log-std of the next update. A non-finite loss
-    /// or gradient never reaches the policy: the step is skipped (returns `false`) and the
-    /// schedule still advances.
+    /// far; then the log-std of the next update. A non-finite loss or gradient never reaches
+    /// the policy: the step is skipped (returns `false`) and the schedule still advances.
     pub fn update(&mut self, pol: &mut GaussianMlp<T>, batch: &Rollout) -> Result<bool, MamlError> {
         let c = &self.cfg;
         // The inner update's step k: its own steps first, then with `Optimizer::Learned` its
