@@ -15,23 +15,9 @@
 
 use pcm_env::{DynamicsSource, EnvConfig, TaskDistribution, VecEnv};
 use pcm_twin::TwinConfig;
-
-/// SplitMix64 and Box–Muller: the example's only randomness.
-struct Normal(u64);
-
-impl Normal {
-    fn uniform(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn sample(&mut self) -> f64 {
-        let u = self.uniform().max(1e-300);
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * self.uniform()).cos()
-    }
-}
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -45,7 +31,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cfg = EnvConfig::default();
     let (h, d) = (cfg.horizon, cfg.obs_dim());
     let tasks = TaskDistribution::default().sample(source.workspace(), n_tasks, seed)?;
-    let mut rng = Normal(seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut reached = 0;
     let mut bests = Vec::new();
     for (i, task) in tasks.iter().enumerate() {
@@ -63,16 +49,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 }
                 env.step_into(&act, &mut obs, &mut rewards)?;
             }
-            Ok(env
-                .positions()
-                .iter()
-                .map(|x| (0..3).fold(0.0, |m, k| f64::max(m, (x[k] - task.target[k]).abs())))
-                .collect())
+            (0..pop)
+                .map(|p| {
+                    let e = env.info(p)?.error_mm;
+                    Ok(e.iter().fold(0.0, |m: f64, v| m.max(v.abs())))
+                })
+                .collect()
         };
         // Best constant action (the same Δu every step): a coarse search.
         let mut seq = vec![0.0; pop * h * 6];
         for p in 0..pop {
-            let a: Vec<f64> = (0..6).map(|_| 2.0 * rng.uniform() - 1.0).collect();
+            let a: Vec<f64> = (0..6).map(|_| rng.gen_range(-1.0..1.0)).collect();
             for t in 0..h {
                 seq[(p * h + t) * 6..(p * h + t) * 6 + 6].copy_from_slice(&a);
             }
@@ -88,7 +75,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         for _ in 0..iters {
             for p in 0..pop {
                 for j in 0..h * 6 {
-                    let z = if p == 0 { 0.0 } else { rng.sample() };
+                    let z: f64 = if p == 0 {
+                        0.0
+                    } else {
+                        StandardNormal.sample(&mut rng)
+                    };
                     seq[p * h * 6 + j] = (mean[j] + std[j] * z).clamp(-1.0, 1.0);
                 }
             }
