@@ -105,8 +105,19 @@ pub struct AdaptConfig {
     pub log_std_start: f64,
     /// ℓ_final: log-std from update U on (σ = e^−3.5 ≈ 0.03, 3 kPa per step).
     pub log_std_final: f64,
-    /// U: length of the anneal in updates.
+    /// U: length of the anneal in updates (default 40: with the exploration that follows the
+    /// error, a target still far away keeps its noise longer, and one already close does not
+    /// wait for it; bench/results/maml-adapt.md, round 5).
     pub log_std_anneal_updates: usize,
+    /// e_ref of the exploration that follows the error (not in the paper; 0: off), mm. After
+    /// each evaluation with max-abs final error e, the log-std of the next update is at most
+    /// ℓ_final + ln(max(e, e_ref) / e_ref): the noise σ shrinks in proportion to the error,
+    /// down to σ_final at e_ref, instead of waiting for the time schedule. With the natural
+    /// step, whose size in action space is ≈ σ√(2δ), the step shrinks with it. The error is
+    /// that of the policy the step started from (the evaluation comes before the update).
+    /// Default 3 mm (the precision the adaptation is judged by), chosen on the tuning targets
+    /// among 2, 3 and 4 mm, with and without the time schedule (round 5).
+    pub log_std_error_ref_mm: f64,
     /// Converge and stay: return the best policy the evaluations saw (the lowest max-abs final
     /// error; the first of equals) instead of the last. Every update is still taken and
     /// recorded; [`AdaptSummary`]'s final figures are those of the returned policy.
@@ -171,7 +182,8 @@ impl Default for AdaptConfig {
             log_std_schedule: true,
             log_std_start: -1.5,
             log_std_final: -3.5,
-            log_std_anneal_updates: 20,
+            log_std_anneal_updates: 40,
+            log_std_error_ref_mm: 3.0,
             keep_best: true,
             patience: 0,
             shrink: 0.5,
@@ -190,13 +202,15 @@ impl AdaptConfig {
     /// The adaptation the plant fine-tuning ([`crate::plant::FinetuneConfig`]) was tuned and
     /// measured with (bench/results/lab): the defaults before the natural step, Adam at η and
     /// the environment's own reward (eq. 18). The plant procedures keep it until they are
-    /// measured again with [`Optimizer::Natural`], the distance reward and the saturation
-    /// penalty.
+    /// measured again with [`Optimizer::Natural`], the distance reward, the saturation
+    /// penalty and the exploration that follows the error (its schedule: 20 updates).
     pub fn measured_on_plants() -> Self {
         Self {
             optimizer: Optimizer::Adam,
             reward: None,
             saturation_penalty: 0.0,
+            log_std_anneal_updates: 20,
+            log_std_error_ref_mm: 0.0,
             ..Self::default()
         }
     }
@@ -214,6 +228,20 @@ impl AdaptConfig {
     pub fn log_std_at(&self, u: usize) -> f64 {
         let f = (u as f64 / self.log_std_anneal_updates.max(1) as f64).min(1.0);
         self.log_std_start + (self.log_std_final - self.log_std_start) * f
+    }
+
+    /// The log-std of update u after an evaluation with max-abs error `error_mm` (`None`: none
+    /// yet): min(ℓ_u, ℓ_final + ln(max(e, e_ref) / e_ref)) with
+    /// [`AdaptConfig::log_std_error_ref_mm`] = e_ref, else [`AdaptConfig::log_std_at`].
+    pub fn log_std_after(&self, u: usize, error_mm: Option<f64>) -> f64 {
+        let timed = self.log_std_at(u);
+        let e_ref = self.log_std_error_ref_mm;
+        match error_mm {
+            Some(e) if e_ref > 0.0 && e.is_finite() => {
+                timed.min(self.log_std_final + (e.max(e_ref) / e_ref).ln())
+            }
+            _ => timed,
+        }
     }
 
     /// The Adam learning rate of update u, before any shrink: η + (η_final − η)·min(1, u / U_η).
@@ -265,6 +293,13 @@ impl AdaptConfig {
                 "saturation_penalty",
                 self.saturation_penalty.to_string(),
                 "a finite value ≥ 0 (0: off)",
+            );
+        }
+        if !(self.log_std_error_ref_mm.is_finite() && self.log_std_error_ref_mm >= 0.0) {
+            return bad(
+                "log_std_error_ref_mm",
+                self.log_std_error_ref_mm.to_string(),
+                "a finite error ≥ 0 mm (0: off)",
             );
         }
         if !(self.shrink.is_finite() && self.shrink > 0.0 && self.shrink <= 1.0) {
@@ -427,6 +462,9 @@ pub struct Adapter<T: Float> {
     best: Option<Best<T>>,
     since_best: usize,
     shrinks: usize,
+    /// Max-abs error of the latest evaluation of the policy as it is (for the exploration
+    /// that follows the error).
+    error_mm: Option<f64>,
 }
 
 impl<T: Float> Adapter<T> {
@@ -453,6 +491,7 @@ impl<T: Float> Adapter<T> {
             best: None,
             since_best: 0,
             shrinks: 0,
+            error_mm: None,
         };
         a.schedule(pol);
         Ok(a)
@@ -470,7 +509,7 @@ impl<T: Float> Adapter<T> {
             i.prepare(self.update, pol);
         } else if self.cfg.log_std_schedule {
             let o = pol.log_std_offset();
-            let l = T::from_f64(self.cfg.log_std_at(self.update));
+            let l = T::from_f64(self.cfg.log_std_after(self.update, self.error_mm));
             pol.params_mut()[o..].fill(l);
         }
     }
@@ -513,6 +552,9 @@ impl<T: Float> Adapter<T> {
             self.since_best += 1;
         }
         self.evaluations += 1;
+        // Takes effect with the next update's schedule: this update's batch is already
+        // sampled at the current log-std.
+        self.error_mm = Some(max_abs_error_mm);
         let c = &self.cfg;
         if c.stop_error_mm > 0.0 && max_abs_error_mm <= c.stop_error_mm {
             return Verdict::Converged(StopReason::ErrorReached);
@@ -523,6 +565,7 @@ impl<T: Float> Adapter<T> {
             }
             if let Some(b) = &self.best {
                 pol.params_mut().copy_from_slice(&b.params);
+                self.error_mm = Some(b.max_abs_error_mm);
             }
             self.step_scale *= c.shrink;
             self.adam.reset();
@@ -1098,6 +1141,53 @@ mod tests {
             .map(|(x, y)| (x - y).abs())
             .fold(0.0, f64::max);
         assert!(moved <= 1.01 * off.lr, "{moved}");
+    }
+
+    #[test]
+    fn exploration_follows_the_error_once_evaluated() {
+        let cfg = AdaptConfig {
+            trajectories: 4,
+            log_std_start: -1.5,
+            log_std_final: -3.5,
+            log_std_anneal_updates: 20,
+            log_std_error_ref_mm: 3.0,
+            ..AdaptConfig::default()
+        };
+        // By hand: ℓ_final = −3.5; 15 mm is 5 × e_ref, so −3.5 + ln 5 ≈ −1.89, below update 0's
+        // −1.5; at or below e_ref, ℓ_final; never above the time schedule (update 20's is
+        // ℓ_final); off (e_ref = 0) or before any evaluation, the schedule.
+        assert_eq!(cfg.log_std_after(5, None), cfg.log_std_at(5));
+        assert!((cfg.log_std_after(0, Some(15.0)) - (-3.5 + 5f64.ln())).abs() < 1e-12);
+        assert_eq!(cfg.log_std_after(20, Some(15.0)), -3.5);
+        assert_eq!(cfg.log_std_after(7, Some(1.0)), -3.5);
+        assert_eq!(cfg.log_std_after(0, Some(500.0)), cfg.log_std_start);
+        assert_eq!(cfg.log_std_after(7, Some(f64::NAN)), cfg.log_std_at(7));
+        let off = AdaptConfig {
+            log_std_error_ref_mm: 0.0,
+            ..cfg.clone()
+        };
+        assert_eq!(off.log_std_after(7, Some(1.0)), off.log_std_at(7));
+        // The Adapter: the evaluation before an update sets the log-std the next batch samples
+        // with; the batch already sampled keeps its own.
+        let mut pol = small_policy();
+        let o = pol.log_std_offset();
+        let mut env = small_env(4);
+        let mut a = Adapter::new(&cfg, &mut pol).unwrap();
+        assert!(pol.params()[o..].iter().all(|&l| l == cfg.log_std_at(0)));
+        a.evaluated(&mut pol, 6.0);
+        assert!(pol.params()[o..].iter().all(|&l| l == cfg.log_std_at(0)));
+        let batch = rollout(&mut env, &pol, 10, ActionMode::Sample(20)).unwrap();
+        a.update(&mut pol, &batch).unwrap();
+        let want = -3.5 + 2f64.ln();
+        assert!(want < cfg.log_std_at(1));
+        assert!(pol.params()[o..].iter().all(|&l| (l - want).abs() < 1e-12));
+        // Validation names the field.
+        let bad = AdaptConfig {
+            log_std_error_ref_mm: -1.0,
+            ..cfg
+        };
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("log_std_error_ref_mm = -1"), "{e}");
     }
 
     #[test]

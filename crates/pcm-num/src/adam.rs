@@ -128,19 +128,64 @@ impl<T: Float> Adam<T> {
         let c2 = (1.0 - b2.powf(t)).sqrt();
         let lr_t = T::from_f64(self.cfg.lr * c2 / (1.0 - b1.powf(t)));
         let eps_t = T::from_f64(self.cfg.eps * c2);
-        let (b1t, b2t) = (T::from_f64(b1), T::from_f64(b2));
-        let (ob1, ob2) = (T::from_f64(1.0 - b1), T::from_f64(1.0 - b2));
-        for (((p, &g), m), v) in params
-            .iter_mut()
-            .zip(grads)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
-        {
-            *m = b1t * *m + ob1 * g;
-            *v = b2t * *v + ob2 * g * g;
-            *p -= lr_t * *m / (v.sqrt() + eps_t);
+        let k = StepConsts {
+            b1: T::from_f64(b1),
+            b2: T::from_f64(b2),
+            ob1: T::from_f64(1.0 - b1),
+            ob2: T::from_f64(1.0 - b2),
+            lr_t,
+            eps_t,
+        };
+        #[cfg(target_arch = "x86_64")]
+        if crate::path::allows_avx2() && crate::path::x86::has_avx2() {
+            // SAFETY: the CPU supports AVX2 and FMA (detected just above); the function is
+            // safe code over the slices otherwise (a bounds-checked loop).
+            unsafe { x86::step_avx2(params, grads, &mut self.m, &mut self.v, &k) };
+            return Ok(());
         }
+        step_loop(params, grads, &mut self.m, &mut self.v, &k);
         Ok(())
+    }
+}
+
+/// The per-step constants of [`Adam::step`]: β₁, β₂, 1 − β₁, 1 − β₂, α_t and ε_t.
+struct StepConsts<T> {
+    b1: T,
+    b2: T,
+    ob1: T,
+    ob2: T,
+    lr_t: T,
+    eps_t: T,
+}
+
+/// m ← β₁m + (1 − β₁)g, v ← β₂v + (1 − β₂)g², θ ← θ − α_t m/(√v + ε_t), element by element.
+/// Rust never fuses a product and a sum into one FMA, and √ and ÷ are correctly rounded, so
+/// every instruction set gives the same bits.
+#[inline(always)]
+fn step_loop<T: Float>(params: &mut [T], grads: &[T], m: &mut [T], v: &mut [T], k: &StepConsts<T>) {
+    for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(m).zip(v) {
+        *m = k.b1 * *m + k.ob1 * g;
+        *v = k.b2 * *v + k.ob2 * g * g;
+        *p -= k.lr_t * *m / (v.sqrt() + k.eps_t);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use super::{step_loop, StepConsts};
+    use crate::Float;
+
+    /// [`step_loop`] compiled for AVX2 + FMA: eight f32 (four f64) lanes per instruction
+    /// instead of SSE's four (two); the same bits.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn step_avx2<T: Float>(
+        params: &mut [T],
+        grads: &[T],
+        m: &mut [T],
+        v: &mut [T],
+        k: &StepConsts<T>,
+    ) {
+        step_loop(params, grads, m, v, k);
     }
 }
 
@@ -211,6 +256,39 @@ mod tests {
             q -= 0.05 * mh / (vh.sqrt() + 1e-6);
             assert!((p[0] - q).abs() < 1e-9, "step {t}: {} vs {q}", p[0]);
         }
+    }
+
+    #[test]
+    fn every_kernel_path_takes_the_same_steps() {
+        // Values across many magnitudes, a tail that is not a multiple of the vector width.
+        let n = 1003;
+        let g: Vec<f64> = (0..n)
+            .map(|i| ((i as f64) * 0.37).sin() * 10f64.powi((i % 13) as i32 - 6))
+            .collect();
+        fn run<T: Float>(g: &[f64], path: crate::KernelPath) -> Vec<T> {
+            crate::with_kernel_path(path, || {
+                let mut p: Vec<T> = g.iter().map(|&x| T::from_f64(x * 0.5)).collect();
+                let mut opt = Adam::<T>::new(AdamConfig::default(), g.len());
+                for t in 0..5 {
+                    let gt: Vec<T> = g
+                        .iter()
+                        .map(|&x| T::from_f64(x * (1.0 + t as f64)))
+                        .collect();
+                    opt.step(&mut p, &gt).unwrap();
+                }
+                p
+            })
+        }
+        let (a, b) = (
+            run::<f32>(&g, crate::KernelPath::Auto),
+            run::<f32>(&g, crate::KernelPath::Fallback),
+        );
+        assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+        let (a, b) = (
+            run::<f64>(&g, crate::KernelPath::Auto),
+            run::<f64>(&g, crate::KernelPath::Fallback),
+        );
+        assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
     }
 
     #[test]
