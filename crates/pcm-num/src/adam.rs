@@ -261,7 +261,7 @@ mod tests {
     #[test]
     fn every_kernel_path_takes_the_same_steps() {
         // Values across many magnitudes, a tail that is not a multiple of the vector width.
-        let n = 1003;
+        let n: usize = 1003;
         let g: Vec<f64> = (0..n)
             .map(|i| ((i as f64) * 0.37).sin() * 10f64.powi((i % 13) as i32 - 6))
             .collect();
