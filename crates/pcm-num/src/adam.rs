@@ -279,16 +279,16 @@ mod tests {
                 p
             })
         }
-        let (a, b) = (
-            run::<f32>(&g, crate::KernelPath::Auto),
-            run::<f32>(&g, crate::KernelPath::Fallback),
-        );
-        assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
-        let (a, b) = (
-            run::<f64>(&g, crate::KernelPath::Auto),
-            run::<f64>(&g, crate::KernelPath::Fallback),
-        );
-        assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+        // f32 → f64 is exact and one-to-one, so equal f64 bits mean equal f32 bits.
+        fn same_bits<T: Float>(g: &[f64]) -> bool {
+            let a = run::<T>(g, crate::KernelPath::Auto);
+            let b = run::<T>(g, crate::KernelPath::Fallback);
+            a.iter()
+                .zip(&b)
+                .all(|(x, y)| x.to_f64().to_bits() == y.to_f64().to_bits())
+        }
+        assert!(same_bits::<f32>(&g));
+        assert!(same_bits::<f64>(&g));
     }
 
     #[test]
