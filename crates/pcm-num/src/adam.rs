@@ -105,6 +105,38 @@ impl<T: Float> Adam<T> {
     /// # Errors
     /// [`NumError::Length`] if a slice does not have the optimiser's length; nothing is changed.
     pub fn step(&mut self, params: &mut [T], grads: &[T]) -> Result<(), NumError> {
+        let k = self.begin(params, grads)?;
+        let avx2 = Self::use_avx2();
+        apply(params, grads, &mut self.m, &mut self.v, &k, avx2);
+        Ok(())
+    }
+
+    /// The same update as [`Adam::step`], with the vectors cut into contiguous parts of
+    /// `part` elements (at least one) that rayon's pool updates in parallel. The update is
+    /// element by element, so the result is bit for bit that of [`Adam::step`]; the kernel
+    /// (AVX2 or the portable loop) is chosen once on the calling thread, so a
+    /// [`crate::with_kernel_path`] there applies to every part.
+    ///
+    /// # Errors
+    /// [`NumError::Length`] as [`Adam::step`]; nothing is changed.
+    pub fn step_par(&mut self, params: &mut [T], grads: &[T], part: usize) -> Result<(), NumError> {
+        use rayon::prelude::*;
+        let k = self.begin(params, grads)?;
+        let avx2 = Self::use_avx2();
+        let part = part.max(1);
+        params
+            .par_chunks_mut(part)
+            .zip(grads.par_chunks(part))
+            .zip(self.m.par_chunks_mut(part))
+            .zip(self.v.par_chunks_mut(part))
+            .for_each(|(((p, g), m), v)| apply(p, g, m, v, &k, avx2));
+        Ok(())
+    }
+
+    /// Checks the lengths, counts the step and folds both bias corrections into the step
+    /// size and ε: α m̂/(√v̂ + ε) = α_t m/(√v + ε_t), α_t = α √(1−β₂ᵗ)/(1−β₁ᵗ),
+    /// ε_t = ε √(1−β₂ᵗ).
+    fn begin(&mut self, params: &[T], grads: &[T]) -> Result<StepConsts<T>, NumError> {
         let n = self.m.len();
         if params.len() != n {
             return Err(NumError::Length {
@@ -123,29 +155,48 @@ impl<T: Float> Adam<T> {
         self.t += 1;
         let t = self.t as f64;
         let (b1, b2) = (self.cfg.beta1, self.cfg.beta2);
-        // Fold both bias corrections into the step size and ε:
-        // α m̂/(√v̂ + ε) = α_t m/(√v + ε_t), α_t = α √(1−β₂ᵗ)/(1−β₁ᵗ), ε_t = ε √(1−β₂ᵗ).
         let c2 = (1.0 - b2.powf(t)).sqrt();
-        let lr_t = T::from_f64(self.cfg.lr * c2 / (1.0 - b1.powf(t)));
-        let eps_t = T::from_f64(self.cfg.eps * c2);
-        let k = StepConsts {
+        Ok(StepConsts {
             b1: T::from_f64(b1),
             b2: T::from_f64(b2),
             ob1: T::from_f64(1.0 - b1),
             ob2: T::from_f64(1.0 - b2),
-            lr_t,
-            eps_t,
-        };
-        #[cfg(target_arch = "x86_64")]
-        if crate::path::allows_avx2() && crate::path::x86::has_avx2() {
-            // SAFETY: the CPU supports AVX2 and FMA (detected just above); the function is
-            // safe code over the slices otherwise (a bounds-checked loop).
-            unsafe { x86::step_avx2(params, grads, &mut self.m, &mut self.v, &k) };
-            return Ok(());
-        }
-        step_loop(params, grads, &mut self.m, &mut self.v, &k);
-        Ok(())
+            lr_t: T::from_f64(self.cfg.lr * c2 / (1.0 - b1.powf(t))),
+            eps_t: T::from_f64(self.cfg.eps * c2),
+        })
     }
+
+    /// True when the AVX2 + FMA loop may run on this thread's kernel path and CPU.
+    fn use_avx2() -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            crate::path::allows_avx2() && crate::path::x86::has_avx2()
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    }
+}
+
+/// [`step_loop`], compiled for AVX2 + FMA when `avx2` (the caller checked the CPU).
+fn apply<T: Float>(
+    params: &mut [T],
+    grads: &[T],
+    m: &mut [T],
+    v: &mut [T],
+    k: &StepConsts<T>,
+    avx2: bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is true only when the CPU supports AVX2 and FMA (`Adam::use_avx2`);
+        // the function is safe code over the slices otherwise (a bounds-checked loop).
+        unsafe { x86::step_avx2(params, grads, m, v, k) };
+        return;
+    }
+    let _ = avx2;
+    step_loop(params, grads, m, v, k);
 }
 
 /// The per-step constants of [`Adam::step`]: β₁, β₂, 1 − β₁, 1 − β₂, α_t and ε_t.
@@ -289,6 +340,45 @@ mod tests {
         }
         assert!(same_bits::<f32>(&g));
         assert!(same_bits::<f64>(&g));
+    }
+
+    #[test]
+    fn parallel_steps_are_the_serial_steps() {
+        // Parts that do not divide the length, one part, and parts of one element.
+        let n: usize = 1003;
+        let g: Vec<f32> = (0..n)
+            .map(|i| ((i as f32) * 0.37).sin() * 10f32.powi((i % 13) as i32 - 6))
+            .collect();
+        let run = |part: Option<usize>| {
+            let mut p: Vec<f32> = g.iter().map(|&x| x * 0.5).collect();
+            let mut opt = Adam::<f32>::new(AdamConfig::default(), n);
+            for t in 0..5 {
+                let gt: Vec<f32> = g.iter().map(|&x| x * (1.0 + t as f32)).collect();
+                match part {
+                    Some(part) => opt.step_par(&mut p, &gt, part).unwrap(),
+                    None => opt.step(&mut p, &gt).unwrap(),
+                }
+            }
+            (p, opt.steps())
+        };
+        let (serial, steps) = run(None);
+        assert_eq!(steps, 5);
+        for part in [0, 1, 64, 100, 1003, 5000] {
+            let (par, steps) = run(Some(part));
+            assert_eq!(steps, 5, "part {part}");
+            let same = serial
+                .iter()
+                .zip(&par)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(
+                same,
+                "part {part}: the parallel step changed a parameter's bits"
+            );
+        }
+        let mut opt = Adam::<f32>::new(AdamConfig::default(), 2);
+        let mut p = [1.0f32, 2.0];
+        assert!(opt.step_par(&mut p, &[1.0], 1).is_err());
+        assert_eq!((p, opt.steps()), ([1.0, 2.0], 0));
     }
 
     #[test]

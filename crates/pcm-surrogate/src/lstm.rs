@@ -36,6 +36,43 @@ fn flush<T: Float>(v: T) -> T {
     }
 }
 
+/// One window's gate gradients at one step (the loop of [`Lstm::backward`]): from the gates
+/// `gr = [i f g o]`, tanh c_t, c_{t−1} (`None` at t = 0) and dh_t, it writes
+/// da = [da_i da_f da_g da_o] and turns dc_t⁺ into dc_{t−1}⁺ in place. All slices are one
+/// window's (H or 4H long), so the loop runs without bounds checks and vectorises.
+#[inline(always)]
+fn gate_grads<T: Float>(
+    gr: &[T],
+    tc: &[T],
+    cp: Option<&[T]>,
+    dh: &[T],
+    dc: &mut [T],
+    da: &mut [T],
+) {
+    let nh = tc.len();
+    let (gi, rest) = gr[..4 * nh].split_at(nh);
+    let (gf, rest) = rest.split_at(nh);
+    let (gg, go) = rest.split_at(nh);
+    let (dai, rest) = da[..4 * nh].split_at_mut(nh);
+    let (daf, rest) = rest.split_at_mut(nh);
+    let (dag, dao) = rest.split_at_mut(nh);
+    let (dh, dc, cp) = (&dh[..nh], &mut dc[..nh], cp.map(|c| &c[..nh]));
+    for j in 0..nh {
+        let (iv, fv, gv, ov) = (gi[j], gf[j], gg[j], go[j]);
+        let tcv = tc[j];
+        let dct = dc[j] + dh[j] * ov * (T::ONE - tcv * tcv);
+        let cpv = match cp {
+            Some(c) => c[j],
+            None => T::ZERO,
+        };
+        dai[j] = flush(dct * gv * iv * (T::ONE - iv));
+        daf[j] = flush(dct * cpv * fv * (T::ONE - fv));
+        dag[j] = flush(dct * iv * (T::ONE - gv * gv));
+        dao[j] = flush(dh[j] * tcv * ov * (T::ONE - ov));
+        dc[j] = flush(dct * fv);
+    }
+}
+
 /// Sizes of an [`Lstm`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LstmShape {
@@ -342,31 +379,32 @@ impl<T: Float> Lstm<T> {
             Par::Seq,
         );
         ws.dc[..batch * nh].fill(T::ZERO);
+        let isa = pcm_num::isa();
         for t in (0..ns).rev() {
             let g_off = t * cap * g4;
             let c_off = t * cap * nh;
-            for w in 0..batch {
-                let gr = &ws.gates[g_off + w * g4..g_off + (w + 1) * g4];
-                let da = &mut ws.da[g_off + w * g4..g_off + (w + 1) * g4];
-                let tc = &ws.tc[c_off + w * nh..c_off + (w + 1) * nh];
-                let dh = &ws.dh[w * nh..(w + 1) * nh];
-                let dc = &mut ws.dc[w * nh..(w + 1) * nh];
-                for j in 0..nh {
-                    let (iv, fv, gv, ov) = (gr[j], gr[nh + j], gr[2 * nh + j], gr[3 * nh + j]);
-                    let tcv = tc[j];
-                    let dct = dc[j] + dh[j] * ov * (T::ONE - tcv * tcv);
-                    let cp = if t == 0 {
-                        T::ZERO
-                    } else {
-                        ws.c[c_off - cap * nh + w * nh + j]
-                    };
-                    da[j] = flush(dct * gv * iv * (T::ONE - iv));
-                    da[nh + j] = flush(dct * cp * fv * (T::ONE - fv));
-                    da[2 * nh + j] = flush(dct * iv * (T::ONE - gv * gv));
-                    da[3 * nh + j] = flush(dh[j] * tcv * ov * (T::ONE - ov));
-                    dc[j] = flush(dct * fv);
-                }
-            }
+            // The gate gradients, compiled for the widest instruction set (plain IEEE
+            // arithmetic: the same bits on every path).
+            pcm_num::dispatch(
+                isa,
+                #[inline(always)]
+                || {
+                    for w in 0..batch {
+                        let cp = (t > 0).then(|| {
+                            let o = c_off - cap * nh + w * nh;
+                            &ws.c[o..o + nh]
+                        });
+                        gate_grads(
+                            &ws.gates[g_off + w * g4..g_off + (w + 1) * g4],
+                            &ws.tc[c_off + w * nh..c_off + (w + 1) * nh],
+                            cp,
+                            &ws.dh[w * nh..(w + 1) * nh],
+                            &mut ws.dc[w * nh..(w + 1) * nh],
+                            &mut ws.da[g_off + w * g4..g_off + (w + 1) * g4],
+                        );
+                    }
+                },
+            );
             if t > 0 {
                 // dh_{t−1} = da_t · W_hhᵀ, W_hhᵀ = rows I.. of Wt.
                 gemm(

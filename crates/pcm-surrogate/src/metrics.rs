@@ -72,29 +72,42 @@ impl Default for EvalOptions {
     }
 }
 
-/// Predicted next positions (mm) for every window of `set`, in batches of 256.
+/// Predicted next positions (mm) for every window of `set`, in batches of 256, the batches
+/// spread over rayon's pool. Each batch is the same computation whichever thread runs it (the
+/// inference kernels sum a window's products in an order that does not depend on the other
+/// windows), so the predictions do not depend on the number of threads.
 pub fn predict_set(
     lstm: &Lstm<f32>,
     norm: &Normalisation,
     target: Target,
     set: &WindowSet<f32>,
 ) -> Vec<Position> {
+    use rayon::prelude::*;
     const CHUNK: usize = 256;
     let sh = lstm.shape;
     let per = WINDOW * sh.input;
-    let mut ws = Workspace::new(&sh, CHUNK.min(set.len().max(1)), false);
-    let mut out = vec![0.0f32; CHUNK * 3];
-    let mut res = Vec::with_capacity(set.len());
-    let mut w0 = 0;
-    while w0 < set.len() {
-        let n = CHUNK.min(set.len() - w0);
-        lstm.forward(&set.inputs[w0 * per..(w0 + n) * per], n, &mut ws, &mut out);
-        for w in 0..n {
-            res.push(norm.output_to_position(target, &out[w * 3..w * 3 + 3], &set.current[w0 + w]));
-        }
-        w0 += n;
-    }
-    res
+    let cap = CHUNK.min(set.len().max(1));
+    let batches: Vec<Vec<Position>> = (0..set.len().div_ceil(CHUNK))
+        .into_par_iter()
+        .map_init(
+            || (Workspace::new(&sh, cap, false), vec![0.0f32; cap * 3]),
+            |(ws, out), b| {
+                let w0 = b * CHUNK;
+                let n = CHUNK.min(set.len() - w0);
+                lstm.forward(&set.inputs[w0 * per..(w0 + n) * per], n, ws, out);
+                (0..n)
+                    .map(|w| {
+                        norm.output_to_position(
+                            target,
+                            &out[w * 3..w * 3 + 3],
+                            &set.current[w0 + w],
+                        )
+                    })
+                    .collect()
+            },
+        )
+        .collect();
+    batches.concat()
 }
 
 /// One-step metrics of predictions against truths.

@@ -86,25 +86,92 @@ fn small_training_run_beats_persistence_and_generalises() {
 #[test]
 fn training_is_deterministic_for_a_seed_and_thread_count_independent() {
     let ds = twin_data(300, 4);
-    let cfg = TrainConfig {
-        epochs: 2,
-        ..tiny_config(Variant::Narx)
-    };
-    let a = train(&ds, &cfg, |_| true).unwrap();
-    let b = train(
-        &ds,
-        &TrainConfig {
-            threads: 1,
-            ..cfg.clone()
-        },
-        |_| true,
-    )
-    .unwrap();
-    for (x, y) in a.model.lstm.params.iter().zip(&b.model.lstm.params) {
-        assert!((x - y).abs() <= 1e-5 * (1.0 + y.abs()), "{x} vs {y}");
+    // Both losses (MSE runs forward and backward in one parallel region, RMSE in two), and
+    // a hidden size whose gradient spans two of the parallel gradient passes' parts.
+    for (loss, hidden) in [
+        (LossKind::Mse, 12),
+        (LossKind::Mse, 64),
+        (LossKind::Rmse, 64),
+    ] {
+        let cfg = TrainConfig {
+            epochs: 2,
+            hidden,
+            loss,
+            ..tiny_config(Variant::Narx)
+        };
+        let a = train(&ds, &cfg, |_| true).unwrap();
+        let b = train(
+            &ds,
+            &TrainConfig {
+                threads: 1,
+                ..cfg.clone()
+            },
+            |_| true,
+        )
+        .unwrap();
+        let moved = a.model.lstm.params.len() > 16_384;
+        assert_eq!(
+            moved,
+            hidden == 64,
+            "the gradient should span two parts at H = 64"
+        );
+        for (x, y) in a.model.lstm.params.iter().zip(&b.model.lstm.params) {
+            assert!(
+                (x - y).abs() <= 1e-5 * (1.0 + y.abs()),
+                "{loss:?} H {hidden}: {x} vs {y}"
+            );
+        }
+        let again = train(&ds, &cfg, |_| true).unwrap();
+        assert_eq!(
+            a.model.lstm.params, again.model.lstm.params,
+            "{loss:?} H {hidden}"
+        );
+        let c = train(&ds, &TrainConfig { seed: 9, ..cfg }, |_| true).unwrap();
+        assert_ne!(a.model.lstm.params, c.model.lstm.params);
     }
-    let c = train(&ds, &TrainConfig { seed: 9, ..cfg }, |_| true).unwrap();
-    assert_ne!(a.model.lstm.params, c.model.lstm.params);
+}
+
+#[test]
+fn set_predictions_are_single_window_predictions_whatever_the_pool() {
+    // More than one batch of 256 windows, so the batches spread over the pool.
+    let ds = twin_data(700, 8);
+    let (variant, target) = (Variant::Narx, Target::Delta);
+    let norm = Normalisation::fit(&ds, variant, target).unwrap();
+    let set = WindowSet::<f32>::build("set", &ds, variant, target, &norm).unwrap();
+    assert!(set.len() > 2 * 256);
+    let shape = lstm::LstmShape {
+        input: variant.input_size(),
+        hidden: 16,
+        output: 3,
+        steps: WINDOW,
+    };
+    let model = lstm::Lstm::<f32>::init(
+        shape,
+        &mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(3),
+    );
+    let pool = |n: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap()
+    };
+    let one = pool(1).install(|| metrics::predict_set(&model, &norm, target, &set));
+    let two = pool(2).install(|| metrics::predict_set(&model, &norm, target, &set));
+    assert_eq!(one, two, "the predictions depend on the number of threads");
+    let per = WINDOW * shape.input;
+    let mut ws = lstm::Workspace::new(&shape, 1, false);
+    let mut out = [0.0f32; 3];
+    assert_eq!(one.len(), set.len());
+    for (w, p) in one.iter().enumerate() {
+        model.forward(&set.inputs[w * per..(w + 1) * per], 1, &mut ws, &mut out);
+        let q = norm.output_to_position(target, &out, &set.current[w]);
+        for a in 0..3 {
+            assert!(
+                (p[a] - q[a]).abs() <= 1e-6 * (1.0 + q[a].abs()),
+                "window {w}: {p:?} vs {q:?}"
+            );
+        }
+    }
 }
 
 #[test]

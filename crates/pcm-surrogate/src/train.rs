@@ -251,6 +251,21 @@ struct Chunk {
     n: usize,
 }
 
+impl Chunk {
+    /// dL/dy = s·(y − target) into `out`, then this chunk's gradient (from zero) by BPTT.
+    fn backward(&mut self, model: &Lstm<f32>, s: f32) {
+        for k in 0..self.n * 3 {
+            self.out[k] = s * (self.out[k] - self.target[k]);
+        }
+        self.grad.fill(0.0);
+        model.backward(&self.out[..self.n * 3], &mut self.ws, &mut self.grad);
+    }
+}
+
+/// Parameters per part of the element-wise passes over the gradient (sum over chunks, clipping,
+/// Adam) that run in parallel: 64 KiB of f32, about ten parts for the default surrogate.
+const PART: usize = 16_384;
+
 /// Mean control period of a dataset (s); 0.1 if it cannot be told.
 fn mean_dt(ds: &Dataset) -> f64 {
     let n = ds.len();
@@ -346,19 +361,30 @@ pub fn train(
                 }
             }
             let model = &lstm;
+            let count = (batch.len() * 3) as f64;
+            // dL/dy = s·(y − target), s = 2/count for MSE: known before the forward pass, so
+            // each chunk runs its forward and backward pass in one parallel region. RMSE's s
+            // needs the whole batch's loss first.
+            let mse_scale = match cfg.loss {
+                LossKind::Mse => Some((2.0 / count) as f32),
+                LossKind::Rmse => None,
+            };
             let sse: f64 = chunks[..used]
                 .par_iter_mut()
                 .map(|c| {
                     model.forward(&c.x, c.n, &mut c.ws, &mut c.out);
-                    (0..c.n * 3)
+                    let sse = (0..c.n * 3)
                         .map(|k| {
                             let e = (c.out[k] - c.target[k]) as f64;
                             e * e
                         })
-                        .sum::<f64>()
+                        .sum::<f64>();
+                    if let Some(s) = mse_scale {
+                        c.backward(model, s);
+                    }
+                    sse
                 })
                 .sum();
-            let count = (batch.len() * 3) as f64;
             let mse = sse / count;
             let loss = match cfg.loss {
                 LossKind::Mse => mse,
@@ -372,27 +398,34 @@ pub fn train(
                     lr,
                 });
             }
-            // dL/dy for each output.
-            let dscale = match cfg.loss {
-                LossKind::Mse => 2.0 / count,
-                LossKind::Rmse if mse > 0.0 => 1.0 / (count * mse.sqrt()),
-                LossKind::Rmse => 0.0,
-            } as f32;
-            chunks[..used].par_iter_mut().for_each(|c| {
-                for k in 0..c.n * 3 {
-                    c.out[k] = dscale * (c.out[k] - c.target[k]);
-                }
-                c.grad.fill(0.0);
-                model.backward(&c.out[..c.n * 3], &mut c.ws, &mut c.grad);
-            });
+            if mse_scale.is_none() {
+                let s = if mse > 0.0 {
+                    (1.0 / (count * mse.sqrt())) as f32
+                } else {
+                    0.0
+                };
+                chunks[..used]
+                    .par_iter_mut()
+                    .for_each(|c| c.backward(model, s));
+            }
+            // The batch's gradient: the chunks' sum, into the first chunk's, in parts on the
+            // pool (element by element, in chunk order: the bits of one serial loop).
             let (first, rest) = chunks.split_at_mut(1);
             let grad = &mut first[0].grad;
-            for c in &rest[..used - 1] {
-                for (g, &h) in grad.iter_mut().zip(&c.grad) {
-                    *g += h;
-                }
-            }
-            if !all_finite(grad) {
+            let others = &rest[..used - 1];
+            let finite = grad
+                .par_chunks_mut(PART)
+                .enumerate()
+                .map(|(i, g)| {
+                    for c in others {
+                        for (a, &b) in g.iter_mut().zip(&c.grad[i * PART..]) {
+                            *a += b;
+                        }
+                    }
+                    all_finite(g)
+                })
+                .reduce(|| true, |a, b| a && b);
+            if !finite {
                 return Err(SurrogateError::NonFiniteLoss {
                     what: "gradient",
                     epoch: epoch + 1,
@@ -403,10 +436,11 @@ pub fn train(
             if cfg.max_grad_norm > 0.0 {
                 let norm = (sum_sq(grad) as f64).sqrt();
                 if norm > cfg.max_grad_norm {
-                    scale((cfg.max_grad_norm / norm) as f32, grad);
+                    let s = (cfg.max_grad_norm / norm) as f32;
+                    grad.par_chunks_mut(PART).for_each(|g| scale(s, g));
                 }
             }
-            opt.step(&mut lstm.params, grad)
+            opt.step_par(&mut lstm.params, grad, PART)
                 .expect("optimiser and parameters have the same length");
             loss_sum += loss;
             sse_sum += sse;
