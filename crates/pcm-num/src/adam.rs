@@ -309,13 +309,17 @@ mod tests {
         }
     }
 
+    /// 1003 gradient values across many magnitudes: a tail that is not a multiple of the
+    /// vector width.
+    fn varied_grads() -> Vec<f64> {
+        (0..1003usize)
+            .map(|i| ((i as f64) * 0.37).sin() * 10f64.powi((i % 13) as i32 - 6))
+            .collect()
+    }
+
     #[test]
     fn every_kernel_path_takes_the_same_steps() {
-        // Values across many magnitudes, a tail that is not a multiple of the vector width.
-        let n: usize = 1003;
-        let g: Vec<f64> = (0..n)
-            .map(|i| ((i as f64) * 0.37).sin() * 10f64.powi((i % 13) as i32 - 6))
-            .collect();
+        let g = varied_grads();
         fn run<T: Float>(g: &[f64], path: crate::KernelPath) -> Vec<T> {
             crate::with_kernel_path(path, || {
                 let mut p: Vec<T> = g.iter().map(|&x| T::from_f64(x * 0.5)).collect();
@@ -345,10 +349,8 @@ mod tests {
     #[test]
     fn parallel_steps_are_the_serial_steps() {
         // Parts that do not divide the length, one part, and parts of one element.
-        let n: usize = 1003;
-        let g: Vec<f32> = (0..n)
-            .map(|i| ((i as f32) * 0.37).sin() * 10f32.powi((i % 13) as i32 - 6))
-            .collect();
+        let g: Vec<f32> = varied_grads().iter().map(|&x| x as f32).collect();
+        let n = g.len();
         let run = |part: Option<usize>| {
             let mut p: Vec<f32> = g.iter().map(|&x| x * 0.5).collect();
             let mut opt = Adam::<f32>::new(AdamConfig::default(), n);
