@@ -106,15 +106,15 @@ impl<T: Float> Adam<T> {
     /// [`NumError::Length`] if a slice does not have the optimiser's length; nothing is changed.
     pub fn step(&mut self, params: &mut [T], grads: &[T]) -> Result<(), NumError> {
         let k = self.begin(params, grads)?;
-        let avx2 = Self::use_avx2();
-        apply(params, grads, &mut self.m, &mut self.v, &k, avx2);
+        let isa = crate::isa();
+        apply(params, grads, &mut self.m, &mut self.v, &k, isa);
         Ok(())
     }
 
     /// The same update as [`Adam::step`], with the vectors cut into contiguous parts of
     /// `part` elements (at least one) that rayon's pool updates in parallel. The update is
-    /// element by element, so the result is bit for bit that of [`Adam::step`]; the kernel
-    /// (AVX2 or the portable loop) is chosen once on the calling thread, so a
+    /// element by element, so the result is bit for bit that of [`Adam::step`]; the
+    /// instruction set is chosen once on the calling thread ([`crate::isa`]), so a
     /// [`crate::with_kernel_path`] there applies to every part.
     ///
     /// # Errors
@@ -122,14 +122,14 @@ impl<T: Float> Adam<T> {
     pub fn step_par(&mut self, params: &mut [T], grads: &[T], part: usize) -> Result<(), NumError> {
         use rayon::prelude::*;
         let k = self.begin(params, grads)?;
-        let avx2 = Self::use_avx2();
+        let isa = crate::isa();
         let part = part.max(1);
         params
             .par_chunks_mut(part)
             .zip(grads.par_chunks(part))
             .zip(self.m.par_chunks_mut(part))
             .zip(self.v.par_chunks_mut(part))
-            .for_each(|(((p, g), m), v)| apply(p, g, m, v, &k, avx2));
+            .for_each(|(((p, g), m), v)| apply(p, g, m, v, &k, isa));
         Ok(())
     }
 
@@ -165,38 +165,22 @@ impl<T: Float> Adam<T> {
             eps_t: T::from_f64(self.cfg.eps * c2),
         })
     }
-
-    /// True when the AVX2 + FMA loop may run on this thread's kernel path and CPU.
-    fn use_avx2() -> bool {
-        #[cfg(target_arch = "x86_64")]
-        {
-            crate::path::allows_avx2() && crate::path::x86::has_avx2()
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            false
-        }
-    }
 }
 
-/// [`step_loop`], compiled for AVX2 + FMA when `avx2` (the caller checked the CPU).
+/// [`step_loop`] compiled for `isa` ([`crate::dispatch`]): wider lanes, the same bits.
 fn apply<T: Float>(
     params: &mut [T],
     grads: &[T],
     m: &mut [T],
     v: &mut [T],
     k: &StepConsts<T>,
-    avx2: bool,
+    isa: crate::Isa,
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if avx2 {
-        // SAFETY: `avx2` is true only when the CPU supports AVX2 and FMA (`Adam::use_avx2`);
-        // the function is safe code over the slices otherwise (a bounds-checked loop).
-        unsafe { x86::step_avx2(params, grads, m, v, k) };
-        return;
-    }
-    let _ = avx2;
-    step_loop(params, grads, m, v, k);
+    crate::dispatch(
+        isa,
+        #[inline(always)]
+        || step_loop(params, grads, m, v, k),
+    );
 }
 
 /// The per-step constants of [`Adam::step`]: β₁, β₂, 1 − β₁, 1 − β₂, α_t and ε_t.
@@ -218,25 +202,6 @@ fn step_loop<T: Float>(params: &mut [T], grads: &[T], m: &mut [T], v: &mut [T], 
         *m = k.b1 * *m + k.ob1 * g;
         *v = k.b2 * *v + k.ob2 * g * g;
         *p -= k.lr_t * *m / (v.sqrt() + k.eps_t);
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-mod x86 {
-    use super::{step_loop, StepConsts};
-    use crate::Float;
-
-    /// [`step_loop`] compiled for AVX2 + FMA: eight f32 (four f64) lanes per instruction
-    /// instead of SSE's four (two); the same bits.
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) fn step_avx2<T: Float>(
-        params: &mut [T],
-        grads: &[T],
-        m: &mut [T],
-        v: &mut [T],
-        k: &StepConsts<T>,
-    ) {
-        step_loop(params, grads, m, v, k);
     }
 }
 

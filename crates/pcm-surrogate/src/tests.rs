@@ -109,9 +109,9 @@ fn training_is_deterministic_for_a_seed_and_thread_count_independent() {
             |_| true,
         )
         .unwrap();
-        let moved = a.model.lstm.params.len() > 16_384;
+        let spans_two_parts = a.model.lstm.params.len() > train::PART;
         assert_eq!(
-            moved,
+            spans_two_parts,
             hidden == 64,
             "the gradient should span two parts at H = 64"
         );

@@ -264,7 +264,7 @@ impl Chunk {
 
 /// Parameters per part of the element-wise passes over the gradient (sum over chunks, clipping,
 /// Adam) that run in parallel: 64 KiB of f32, about ten parts for the default surrogate.
-const PART: usize = 16_384;
+pub(crate) const PART: usize = 16_384;
 
 /// Mean control period of a dataset (s); 0.1 if it cannot be told.
 fn mean_dt(ds: &Dataset) -> f64 {
@@ -413,18 +413,14 @@ pub fn train(
             let (first, rest) = chunks.split_at_mut(1);
             let grad = &mut first[0].grad;
             let others = &rest[..used - 1];
-            let finite = grad
-                .par_chunks_mut(PART)
-                .enumerate()
-                .map(|(i, g)| {
-                    for c in others {
-                        for (a, &b) in g.iter_mut().zip(&c.grad[i * PART..]) {
-                            *a += b;
-                        }
+            let finite = grad.par_chunks_mut(PART).enumerate().all(|(i, g)| {
+                for c in others {
+                    for (a, &b) in g.iter_mut().zip(&c.grad[i * PART..]) {
+                        *a += b;
                     }
-                    all_finite(g)
-                })
-                .reduce(|| true, |a, b| a && b);
+                }
+                all_finite(g)
+            });
             if !finite {
                 return Err(SurrogateError::NonFiniteLoss {
                     what: "gradient",
