@@ -26,10 +26,10 @@ use std::sync::atomic::{AtomicU8, Ordering};
 /// | [`crate::gemm_rows`] (f32) | AVX-512 row kernel | AVX2 + FMA row kernel | faer's product |
 /// | [`crate::lstm_cell`] (f32) | AVX-512 cell kernel | portable loop built for AVX2 + FMA | portable loop |
 /// | [`crate::sigmoid_inplace`], [`crate::tanh_inplace`] (f32) | loop built for AVX2 + FMA | the same | portable loop |
-/// | [`crate::Adam::step`] (f32 and f64) | loop built for AVX2 + FMA | the same | portable loop |
+/// | [`crate::Adam::step`], [`crate::Adam::step_par`] (f32 and f64) | loop built for AVX-512F | loop built for AVX2 + FMA | portable loop |
 ///
-/// The AVX2 and portable loops are the same source code and give the same bits; the AVX-512
-/// kernels use their own polynomial and summation order (see the functions' docs for the
+/// A loop built for AVX-512F or AVX2 and its portable loop are the same source code and give
+/// the same bits; the AVX-512 row and cell kernels use their own polynomial and summation order (see the functions' docs for the
 /// accuracy). The two row kernels give the same bits as each other (one FMA per term in
 /// increasing k), not those of faer's product. [`crate::gemm()`] always runs faer's product, which does its own run-time
 /// dispatch and is not affected.
