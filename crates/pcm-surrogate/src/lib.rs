@@ -36,7 +36,9 @@
 //! # Training
 //! [`train()`] runs Adam with step decay on windows from a [`pcm_data::Dataset`]
 //! ([`TrainConfig`], with the paper's schedule as [`Preset::Paper`]); backpropagation through
-//! time is written by hand in [`lstm`] and checked against finite differences in f64.
+//! time is written by hand in [`lstm`] and checked against finite differences in f64. Training
+//! runs the same passes split by hidden units across the threads ([`split`]), checked against
+//! [`lstm`]'s in f64 (to 10⁻¹²) and, with one part, bit for bit in f32.
 
 #![forbid(unsafe_code)]
 
@@ -47,6 +49,7 @@ pub mod io;
 pub mod lstm;
 pub mod metrics;
 pub mod model;
+pub mod split;
 pub mod train;
 
 pub use data::{Normalisation, Target, Variant, WindowSet, MIN_ROWS, WINDOW};

@@ -28,7 +28,7 @@ use rand::Rng;
 const FLUSH: f64 = 1e-30;
 
 #[inline(always)]
-fn flush<T: Float>(v: T) -> T {
+pub(crate) fn flush<T: Float>(v: T) -> T {
     if v.abs() < T::from_f64(FLUSH) {
         T::ZERO
     } else {
@@ -41,7 +41,7 @@ fn flush<T: Float>(v: T) -> T {
 /// da = [da_i da_f da_g da_o] and turns dc_t⁺ into dc_{t−1}⁺ in place. All slices are one
 /// window's (H or 4H long), so the loop runs without bounds checks and vectorises.
 #[inline(always)]
-fn gate_grads<T: Float>(
+pub(crate) fn gate_grads<T: Float>(
     gr: &[T],
     tc: &[T],
     cp: Option<&[T]>,

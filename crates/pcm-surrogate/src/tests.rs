@@ -86,8 +86,9 @@ fn small_training_run_beats_persistence_and_generalises() {
 #[test]
 fn training_is_deterministic_for_a_seed_and_thread_count_independent() {
     let ds = twin_data(300, 4);
-    // Both losses (MSE runs forward and backward in one parallel region, RMSE in two), and
-    // a hidden size whose gradient spans two of the parallel gradient passes' parts.
+    // Both losses, one hidden size below two parts of the split pass (H = 12: one part
+    // whatever the pool) and one above (H = 64: two parts on two threads, one on one), whose
+    // gradient also spans two of the parallel gradient passes' parts.
     for (loss, hidden) in [
         (LossKind::Mse, 12),
         (LossKind::Mse, 64),

@@ -1,11 +1,13 @@
 //! Training the surrogate: Adam with step decay over shuffled mini-batches of windows, the
-//! gradient of each batch computed by BPTT in parallel over chunks of the batch.
+//! gradient of each batch computed by BPTT with the hidden units split across the threads
+//! ([`crate::split`]).
 
 use super::data::{Normalisation, Target, Variant, WindowSet, WINDOW};
 use super::io::Metadata;
-use super::lstm::{Lstm, LstmShape, Workspace};
+use super::lstm::{Lstm, LstmShape};
 use super::metrics::{one_step_metrics, predict_set, Metrics};
 use super::model::SurrogateModel;
+use super::split::{SplitLayout, SplitPass};
 use super::SurrogateError;
 use pcm_data::Dataset;
 use pcm_num::{all_finite, scale, sum_sq, Adam, AdamConfig, StepDecay};
@@ -241,30 +243,13 @@ pub struct TrainOutcome {
     pub stopped_early: bool,
 }
 
-/// Per-thread buffers: one chunk of a mini-batch.
-struct Chunk {
-    ws: Workspace<f32>,
-    x: Vec<f32>,
-    target: Vec<f32>,
-    out: Vec<f32>,
-    grad: Vec<f32>,
-    n: usize,
-}
-
-impl Chunk {
-    /// dL/dy = s·(y − target) into `out`, then this chunk's gradient (from zero) by BPTT.
-    fn backward(&mut self, model: &Lstm<f32>, s: f32) {
-        for k in 0..self.n * 3 {
-            self.out[k] = s * (self.out[k] - self.target[k]);
-        }
-        self.grad.fill(0.0);
-        model.backward(&self.out[..self.n * 3], &mut self.ws, &mut self.grad);
-    }
-}
-
 /// Parameters per part of the element-wise passes over the gradient (sum over chunks, clipping,
 /// Adam) that run in parallel: 64 KiB of f32, about ten parts for the default surrogate.
 pub(crate) const PART: usize = 16_384;
+
+/// Fewest hidden units per part of the split training pass: smaller parts lose more to the
+/// threads' meeting once per step than they gain.
+const MIN_UNITS_PER_PART: usize = 32;
 
 /// Mean control period of a dataset (s); 0.1 if it cannot be told.
 fn mean_dt(ds: &Dataset) -> f64 {
@@ -326,20 +311,17 @@ pub fn train(
     } else {
         cfg.threads
     };
-    // Chunks of at least 8 windows: smaller products lose more to overhead than they gain.
-    let n_chunks = threads.min(cfg.batch_size.div_ceil(8)).max(1);
-    let cap = cfg.batch_size.div_ceil(n_chunks);
+    // The batch's passes split by hidden units, one part per thread (see `split`): parameters
+    // and Adam's moments live in the split layout during training.
+    let parts = threads.min(shape.hidden / MIN_UNITS_PER_PART).max(1);
+    let layout = SplitLayout::new(shape, parts);
+    let mut params = lstm.to_split(&layout);
+    let mut pass = SplitPass::<f32>::new(layout.clone(), cfg.batch_size);
     let per = WINDOW * shape.input;
-    let mut chunks: Vec<Chunk> = (0..n_chunks)
-        .map(|_| Chunk {
-            ws: Workspace::new(&shape, cap, true),
-            x: vec![0.0; cap * per],
-            target: vec![0.0; cap * 3],
-            out: vec![0.0; cap * 3],
-            grad: vec![0.0; np],
-            n: 0,
-        })
-        .collect();
+    let mut x = vec![0.0f32; cfg.batch_size * per];
+    let mut y_target = vec![0.0f32; cfg.batch_size * 3];
+    let mut out = vec![0.0f32; cfg.batch_size * 3];
+    let mut grad = vec![0.0f32; np];
     let mut order: Vec<usize> = (0..tw.len()).collect();
     let mut reports = Vec::new();
     let start = Instant::now();
@@ -350,41 +332,19 @@ pub fn train(
         order.shuffle(&mut rng);
         let (mut loss_sum, mut sse_sum, mut batches) = (0.0f64, 0.0f64, 0usize);
         for (bi, batch) in order.chunks(cfg.batch_size).enumerate() {
-            // Gather the windows of each chunk.
-            let used = batch.len().div_ceil(cap);
-            for (c, idx) in chunks.iter_mut().zip(batch.chunks(cap)) {
-                c.n = idx.len();
-                for (slot, &w) in idx.iter().enumerate() {
-                    c.x[slot * per..(slot + 1) * per]
-                        .copy_from_slice(&tw.inputs[w * per..(w + 1) * per]);
-                    c.target[slot * 3..slot * 3 + 3].copy_from_slice(&tw.targets[w * 3..w * 3 + 3]);
-                }
+            let n = batch.len();
+            for (slot, &w) in batch.iter().enumerate() {
+                x[slot * per..(slot + 1) * per].copy_from_slice(&tw.inputs[w * per..(w + 1) * per]);
+                y_target[slot * 3..slot * 3 + 3].copy_from_slice(&tw.targets[w * 3..w * 3 + 3]);
             }
-            let model = &lstm;
-            let count = (batch.len() * 3) as f64;
-            // dL/dy = s·(y − target), s = 2/count for MSE: known before the forward pass, so
-            // each chunk runs its forward and backward pass in one parallel region. RMSE's s
-            // needs the whole batch's loss first.
-            let mse_scale = match cfg.loss {
-                LossKind::Mse => Some((2.0 / count) as f32),
-                LossKind::Rmse => None,
-            };
-            let sse: f64 = chunks[..used]
-                .par_iter_mut()
-                .map(|c| {
-                    model.forward(&c.x, c.n, &mut c.ws, &mut c.out);
-                    let sse = (0..c.n * 3)
-                        .map(|k| {
-                            let e = (c.out[k] - c.target[k]) as f64;
-                            e * e
-                        })
-                        .sum::<f64>();
-                    if let Some(s) = mse_scale {
-                        c.backward(model, s);
-                    }
-                    sse
+            pass.forward(&params, &x, n, &mut out);
+            let sse: f64 = (0..n * 3)
+                .map(|k| {
+                    let e = (out[k] - y_target[k]) as f64;
+                    e * e
                 })
                 .sum();
+            let count = (n * 3) as f64;
             let mse = sse / count;
             let loss = match cfg.loss {
                 LossKind::Mse => mse,
@@ -398,30 +358,17 @@ pub fn train(
                     lr,
                 });
             }
-            if mse_scale.is_none() {
-                let s = if mse > 0.0 {
-                    (1.0 / (count * mse.sqrt())) as f32
-                } else {
-                    0.0
-                };
-                chunks[..used]
-                    .par_iter_mut()
-                    .for_each(|c| c.backward(model, s));
+            // dL/dy = s·(y − target): s = 2/count for the MSE, 1/(count·√mse) for the RMSE.
+            let s = match cfg.loss {
+                LossKind::Mse => (2.0 / count) as f32,
+                LossKind::Rmse if mse > 0.0 => (1.0 / (count * mse.sqrt())) as f32,
+                LossKind::Rmse => 0.0,
+            };
+            for k in 0..n * 3 {
+                out[k] = s * (out[k] - y_target[k]);
             }
-            // The batch's gradient: the chunks' sum, into the first chunk's, in parts on the
-            // pool (element by element, in chunk order: the bits of one serial loop).
-            let (first, rest) = chunks.split_at_mut(1);
-            let grad = &mut first[0].grad;
-            let others = &rest[..used - 1];
-            let finite = grad.par_chunks_mut(PART).enumerate().all(|(i, g)| {
-                for c in others {
-                    for (a, &b) in g.iter_mut().zip(&c.grad[i * PART..]) {
-                        *a += b;
-                    }
-                }
-                all_finite(g)
-            });
-            if !finite {
+            pass.backward(&params, &out[..n * 3], &mut grad);
+            if !grad.par_chunks(PART).all(all_finite) {
                 return Err(SurrogateError::NonFiniteLoss {
                     what: "gradient",
                     epoch: epoch + 1,
@@ -430,18 +377,19 @@ pub fn train(
                 });
             }
             if cfg.max_grad_norm > 0.0 {
-                let norm = (sum_sq(grad) as f64).sqrt();
+                let norm = (sum_sq(&grad) as f64).sqrt();
                 if norm > cfg.max_grad_norm {
                     let s = (cfg.max_grad_norm / norm) as f32;
                     grad.par_chunks_mut(PART).for_each(|g| scale(s, g));
                 }
             }
-            opt.step_par(&mut lstm.params, grad, PART)
+            opt.step_par(&mut params, &grad, PART)
                 .expect("optimiser and parameters have the same length");
             loss_sum += loss;
             sse_sum += sse;
             batches += 1;
         }
+        layout.unpack(&params, &mut lstm.params);
         let vpred = predict_set(&lstm, &norm, target, &vw);
         let vm = one_step_metrics(&vpred, &vw.next, &norm.position_std);
         let report = EpochReport {

@@ -1,0 +1,623 @@
+//! The training passes of an [`Lstm`] (forward and backpropagation through time over a
+//! mini-batch) split by hidden units across threads.
+//!
+//! Part q of P owns the hidden units U_q = [u₀, u₁) and the 4|U_q| gate columns of those units
+//! (its i, f, g and o columns). For every step t it computes its gates from the whole batch,
+//!
+//! ```text
+//! A_t[:, U_q] = Z_t · Wt[:, U_q],   Z_t = [x_t | h_{t−1}]   (B × (I+H), h_{−1} = 0),
+//! ```
+//!
+//! and its units' cell update, c_t and h_t; the parts meet once per step to exchange h_t. In the
+//! backward pass part q turns dh_t[:, U_q] into its gate gradients da_t[:, U_q] (the equations of
+//! [`Lstm::backward`]) and its share of the next hidden gradient,
+//!
+//! ```text
+//! dh_{t−1} = Σ_q da_t[:, U_q] · W_hh[:, U_q]ᵀ        (summed over the parts in order),
+//! ```
+//!
+//! and at the end its columns of the weight gradient, dWt[:, U_q] = Σ_t Z_tᵀ da_t[:, U_q], and
+//! of the bias gradient: no part writes another's gradient, so there is nothing to sum.
+//!
+//! Why: a mini-batch of 32 split into two chunks of 16 windows makes both threads stream the
+//! whole 670 KB of Wt several times per batch, from the shared cache. Split by units, each
+//! thread reads only its own half of Wt, which stays in its core's L2 cache, and its products
+//! have all 32 rows.
+//!
+//! Parameters and gradients are kept in the **split layout** ([`SplitLayout`]): part q's gate
+//! columns of Wt, then its bias, as one contiguous block `[Wt_q (I+H) × 4|U_q| | b_q]`, the
+//! blocks in part order, then the head `[Vt, c]` as in the standard layout. With one part the
+//! split layout is the standard one. Adam is element-wise, so it runs on the split layout as it
+//! is; [`SplitLayout::pack`] and [`SplitLayout::unpack`] convert.
+
+use crate::lstm::{flush, gate_grads, Lstm, LstmShape};
+use pcm_num::{gemm, sigmoid_inplace, tanh_inplace, Float, Par, View, ViewMut};
+use rayon::prelude::*;
+
+/// How the hidden units are split into parts, and the flat split layout of the parameters.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SplitLayout {
+    shape: LstmShape,
+    /// Part q's units are `bounds[q]..bounds[q + 1]`.
+    bounds: Vec<usize>,
+}
+
+impl SplitLayout {
+    /// `parts` parts of near-equal size (at least one, at most one per hidden unit).
+    pub fn new(shape: LstmShape, parts: usize) -> Self {
+        let nh = shape.hidden;
+        let p = parts.clamp(1, nh.max(1));
+        let bounds = (0..=p).map(|q| q * nh / p).collect();
+        Self { shape, bounds }
+    }
+
+    /// Number of parts P.
+    pub fn parts(&self) -> usize {
+        self.bounds.len() - 1
+    }
+
+    /// The units of part q.
+    fn units(&self, q: usize) -> (usize, usize) {
+        (self.bounds[q], self.bounds[q + 1] - self.bounds[q])
+    }
+
+    /// Offset of part q's block `[Wt_q | b_q]` in the split layout: (I + H + 1)·4·u₀.
+    fn block_offset(&self, q: usize) -> usize {
+        (self.shape.z_width() + 1) * 4 * self.bounds[q]
+    }
+
+    /// Calls `f(split index, standard index)` for every LSTM weight and bias.
+    fn for_each_pair(&self, mut f: impl FnMut(usize, usize)) {
+        let sh = self.shape;
+        let (nh, zw, g4) = (sh.hidden, sh.z_width(), sh.gates());
+        for q in 0..self.parts() {
+            let (u0, hq) = self.units(q);
+            let off = self.block_offset(q);
+            // Rows 0..zw are Wt's, row zw is the bias.
+            for r in 0..=zw {
+                let std_row = if r < zw { r * g4 } else { sh.off_b() };
+                for gate in 0..4 {
+                    for u in 0..hq {
+                        f(
+                            off + r * 4 * hq + gate * hq + u,
+                            std_row + gate * nh + u0 + u,
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// Standard flat parameters (or gradients) → split layout.
+    ///
+    /// # Panics
+    /// If either slice is not [`LstmShape::n_params`] long.
+    pub fn pack<T: Float>(&self, standard: &[T], split: &mut [T]) {
+        let n = self.shape.n_params();
+        assert!(standard.len() == n && split.len() == n);
+        self.for_each_pair(|s, d| split[s] = standard[d]);
+        let head = self.shape.off_v();
+        split[head..].copy_from_slice(&standard[head..]);
+    }
+
+    /// Split layout → standard flat parameters (or gradients).
+    ///
+    /// # Panics
+    /// If either slice is not [`LstmShape::n_params`] long.
+    pub fn unpack<T: Float>(&self, split: &[T], standard: &mut [T]) {
+        let n = self.shape.n_params();
+        assert!(standard.len() == n && split.len() == n);
+        self.for_each_pair(|s, d| standard[d] = split[s]);
+        let head = self.shape.off_v();
+        standard[head..].copy_from_slice(&split[head..]);
+    }
+}
+
+/// One part's buffers.
+#[derive(Debug, Clone)]
+struct Part<T> {
+    /// First unit u₀ and number of units |U_q|.
+    u0: usize,
+    hq: usize,
+    /// This part's copy of Z_t = [x_t | h_{t−1}] for every step: S × cap × (I+H).
+    z: Vec<T>,
+    /// Activated gates [i f g o] of its units: S × cap × 4|U_q|.
+    gates: Vec<T>,
+    /// c_t and tanh c_t: S × cap × |U_q|.
+    c: Vec<T>,
+    tc: Vec<T>,
+    /// Gate gradients: S × cap × 4|U_q|.
+    da: Vec<T>,
+    /// dh_t and dc_t⁺ of its units: cap × |U_q|.
+    dh: Vec<T>,
+    dc: Vec<T>,
+}
+
+/// Buffers and the split of one training pass over up to `capacity` windows.
+#[derive(Debug, Clone)]
+pub struct SplitPass<T> {
+    layout: SplitLayout,
+    capacity: usize,
+    batch: usize,
+    /// Size of a part's block in `h` (cap × the largest |U_q|).
+    h_block: usize,
+    parts: Vec<Part<T>>,
+    /// h_t of the current and the previous step, by part: 2 × P × `h_block`.
+    h: Vec<T>,
+    /// Each part's share of dh_{t−1}, for two steps: 2 × P × cap × H.
+    partial: Vec<T>,
+    /// h_{S−1} of the whole batch, standard layout: cap × H.
+    h_last: Vec<T>,
+}
+
+impl<T: Float> SplitPass<T> {
+    /// Buffers for batches of up to `capacity` windows, split as `layout` says.
+    pub fn new(layout: SplitLayout, capacity: usize) -> Self {
+        let sh = layout.shape;
+        let (ns, nh, zw) = (sh.steps, sh.hidden, sh.z_width());
+        let zero = |n: usize| vec![T::ZERO; n];
+        let parts: Vec<Part<T>> = (0..layout.parts())
+            .map(|q| {
+                let (u0, hq) = layout.units(q);
+                Part {
+                    u0,
+                    hq,
+                    z: zero(ns * capacity * zw),
+                    gates: zero(ns * capacity * 4 * hq),
+                    c: zero(ns * capacity * hq),
+                    tc: zero(ns * capacity * hq),
+                    da: zero(ns * capacity * 4 * hq),
+                    dh: zero(capacity * hq),
+                    dc: zero(capacity * hq),
+                }
+            })
+            .collect();
+        let h_block = capacity * parts.iter().map(|p| p.hq).max().unwrap_or(0);
+        let np = parts.len();
+        Self {
+            capacity,
+            batch: 0,
+            h_block,
+            h: zero(2 * np * h_block),
+            partial: zero(2 * np * capacity * nh),
+            h_last: zero(capacity * nh),
+            parts,
+            layout,
+        }
+    }
+
+    /// The split.
+    pub fn layout(&self) -> &SplitLayout {
+        &self.layout
+    }
+
+    /// Forward pass over `batch` windows with parameters `params` in the split layout; the same
+    /// equations and arguments as [`Lstm::forward`] (`x[(w·S + t)·I + i]`, `out[w·O + o]`). Every
+    /// step's activations stay in the buffers for [`SplitPass::backward`].
+    ///
+    /// # Panics
+    /// If `batch` exceeds the capacity or a slice is too short.
+    pub fn forward(&mut self, params: &[T], x: &[T], batch: usize, out: &mut [T]) {
+        let sh = self.layout.shape;
+        let (ni, nh, no, ns) = (sh.input, sh.hidden, sh.output, sh.steps);
+        let zw = sh.z_width();
+        let cap = self.capacity;
+        assert!(batch <= cap, "batch {batch} > capacity {cap}");
+        assert!(params.len() == sh.n_params());
+        assert!(x.len() >= batch * ns * ni && out.len() >= batch * no);
+        self.batch = batch;
+        let layout = &self.layout;
+        let hb = self.h_block;
+        let np = self.parts.len();
+        for t in 0..ns {
+            let (first, second) = self.h.split_at_mut(np * hb);
+            let (cur, prev) = if t % 2 == 0 {
+                (first, &*second)
+            } else {
+                (second, &*first)
+            };
+            self.parts
+                .par_iter_mut()
+                .zip(cur.par_chunks_mut(hb))
+                .enumerate()
+                .for_each(|(q, (part, h_out))| {
+                    let hq = part.hq;
+                    let g4q = 4 * hq;
+                    // This part's Z_t: x_t, then every part's h_{t−1}.
+                    let z = &mut part.z[t * cap * zw..t * cap * zw + batch * zw];
+                    for w in 0..batch {
+                        let row = &mut z[w * zw..(w + 1) * zw];
+                        row[..ni].copy_from_slice(&x[(w * ns + t) * ni..(w * ns + t + 1) * ni]);
+                        if t > 0 {
+                            for p in 0..np {
+                                let (u0, hp) = layout.units(p);
+                                row[ni + u0..ni + u0 + hp]
+                                    .copy_from_slice(&prev[p * hb + w * hp..p * hb + (w + 1) * hp]);
+                            }
+                        }
+                    }
+                    let off = layout.block_offset(q);
+                    let wq = &params[off..off + zw * g4q];
+                    let bias = &params[off + zw * g4q..off + (zw + 1) * g4q];
+                    let gates = &mut part.gates[t * cap * g4q..t * cap * g4q + batch * g4q];
+                    // A_t[:, U_q] = Z_t · Wt_q; at t = 0 only the input rows (h_{−1} = 0).
+                    let (za, wa) = if t == 0 {
+                        (
+                            View::with_stride(&*z, batch, ni, zw),
+                            View::new(&wq[..ni * g4q], ni, g4q),
+                        )
+                    } else {
+                        (View::new(&*z, batch, zw), View::new(wq, zw, g4q))
+                    };
+                    gemm(
+                        T::ONE,
+                        za,
+                        wa,
+                        T::ZERO,
+                        ViewMut::new(gates, batch, g4q),
+                        Par::Seq,
+                    );
+                    for w in 0..batch {
+                        let row = &mut gates[w * g4q..(w + 1) * g4q];
+                        for (a, &bv) in row.iter_mut().zip(bias) {
+                            *a += bv;
+                        }
+                        sigmoid_inplace(&mut row[..2 * hq]);
+                        tanh_inplace(&mut row[2 * hq..3 * hq]);
+                        sigmoid_inplace(&mut row[3 * hq..]);
+                        let (ifg, og) = row.split_at(3 * hq);
+                        let (ig, rest) = ifg.split_at(hq);
+                        let (fg, gg) = rest.split_at(hq);
+                        let c_off = t * cap * hq + w * hq;
+                        for j in 0..hq {
+                            let cp = if t == 0 {
+                                T::ZERO
+                            } else {
+                                part.c[c_off - cap * hq + j]
+                            };
+                            part.c[c_off + j] = flush(fg[j] * cp + ig[j] * gg[j]);
+                        }
+                        let hdst = &mut h_out[w * hq..(w + 1) * hq];
+                        hdst.copy_from_slice(&part.c[c_off..c_off + hq]);
+                        tanh_inplace(hdst);
+                        part.tc[c_off..c_off + hq].copy_from_slice(hdst);
+                        for (hv, &ov) in hdst.iter_mut().zip(og) {
+                            *hv *= ov;
+                        }
+                    }
+                });
+        }
+        // h_{S−1} into the standard layout, then the head: out = h_{S−1} · Vt + c.
+        let last = ((ns - 1) % 2) * np * hb;
+        for (q, part) in self.parts.iter().enumerate() {
+            let (u0, hq) = (part.u0, part.hq);
+            for w in 0..batch {
+                let src = last + q * hb + w * hq;
+                self.h_last[w * nh + u0..w * nh + u0 + hq].copy_from_slice(&self.h[src..src + hq]);
+            }
+        }
+        let vt = &params[sh.off_v()..sh.off_c()];
+        gemm(
+            T::ONE,
+            View::new(&self.h_last[..batch * nh], batch, nh),
+            View::new(vt, nh, no),
+            T::ZERO,
+            ViewMut::new(&mut out[..batch * no], batch, no),
+            Par::Seq,
+        );
+        for w in 0..batch {
+            for (o, &cv) in out[w * no..(w + 1) * no]
+                .iter_mut()
+                .zip(&params[sh.off_c()..])
+            {
+                *o += cv;
+            }
+        }
+    }
+
+    /// Backpropagation through time for the last [`SplitPass::forward`]: given dL/dy in `dy`
+    /// (`dy[w·O + o]`), **writes** dL/dθ into `grad` in the split layout (the equations of
+    /// [`Lstm::backward`]; every entry is overwritten).
+    ///
+    /// # Panics
+    /// If a slice is too short.
+    pub fn backward(&mut self, params: &[T], dy: &[T], grad: &mut [T]) {
+        let sh = self.layout.shape;
+        let (ni, nh, no, ns) = (sh.input, sh.hidden, sh.output, sh.steps);
+        let zw = sh.z_width();
+        let (cap, batch) = (self.capacity, self.batch);
+        assert!(params.len() == sh.n_params() && grad.len() == sh.n_params());
+        assert!(dy.len() >= batch * no);
+        let vt = &params[sh.off_v()..sh.off_c()];
+        // The head's gradients: dVt = h_{S−1}ᵀ dy, dc = Σ_w dy.
+        let (g_lstm, g_head) = grad.split_at_mut(sh.off_v());
+        let (g_vt, g_c) = g_head.split_at_mut(nh * no);
+        gemm(
+            T::ONE,
+            View::new(&self.h_last[..batch * nh], batch, nh).t(),
+            View::new(&dy[..batch * no], batch, no),
+            T::ZERO,
+            ViewMut::new(g_vt, nh, no),
+            Par::Seq,
+        );
+        g_c.fill(T::ZERO);
+        for w in 0..batch {
+            for (gc, &d) in g_c.iter_mut().zip(&dy[w * no..(w + 1) * no]) {
+                *gc += d;
+            }
+        }
+        // Each part's gradient block [dWt_q | db_q].
+        let mut blocks: Vec<&mut [T]> = Vec::with_capacity(self.parts.len());
+        let mut rest = g_lstm;
+        for part in &self.parts {
+            let (b, r) = rest.split_at_mut((zw + 1) * 4 * part.hq);
+            blocks.push(b);
+            rest = r;
+        }
+        let layout = &self.layout;
+        let pb = cap * nh;
+        let np = self.parts.len();
+        let isa = pcm_num::isa();
+        for t in (0..ns).rev() {
+            let (first, second) = self.partial.split_at_mut(np * pb);
+            let (cur, prev) = if t % 2 == 0 {
+                (first, &*second)
+            } else {
+                (second, &*first)
+            };
+            self.parts
+                .par_iter_mut()
+                .zip(cur.par_chunks_mut(pb))
+                .zip(blocks.par_iter_mut())
+                .enumerate()
+                .for_each(|(q, ((part, partial_out), g_block))| {
+                    let (u0, hq) = (part.u0, part.hq);
+                    let g4q = 4 * hq;
+                    let off = layout.block_offset(q);
+                    let wq = &params[off..off + zw * g4q];
+                    // dh_t of this part's units.
+                    let dh = &mut part.dh[..batch * hq];
+                    if t == ns - 1 {
+                        // dh_{S−1} = dy · Vt[U_q, :]ᵀ; nothing flows back into c_{S−1} yet.
+                        gemm(
+                            T::ONE,
+                            View::new(&dy[..batch * no], batch, no),
+                            View::new(&vt[u0 * no..(u0 + hq) * no], hq, no).t(),
+                            T::ZERO,
+                            ViewMut::new(dh, batch, hq),
+                            Par::Seq,
+                        );
+                        part.dc[..batch * hq].fill(T::ZERO);
+                    } else {
+                        for w in 0..batch {
+                            let d = &mut dh[w * hq..(w + 1) * hq];
+                            let src = w * nh + u0;
+                            d.copy_from_slice(&prev[src..src + hq]);
+                            for p in 1..np {
+                                let s = p * pb + src;
+                                for (a, &b) in d.iter_mut().zip(&prev[s..s + hq]) {
+                                    *a += b;
+                                }
+                            }
+                        }
+                    }
+                    let g_off = t * cap * g4q;
+                    let c_off = t * cap * hq;
+                    pcm_num::dispatch(
+                        isa,
+                        #[inline(always)]
+                        || {
+                            for w in 0..batch {
+                                let cp = (t > 0).then(|| {
+                                    let o = c_off - cap * hq + w * hq;
+                                    &part.c[o..o + hq]
+                                });
+                                gate_grads(
+                                    &part.gates[g_off + w * g4q..g_off + (w + 1) * g4q],
+                                    &part.tc[c_off + w * hq..c_off + (w + 1) * hq],
+                                    cp,
+                                    &part.dh[w * hq..(w + 1) * hq],
+                                    &mut part.dc[w * hq..(w + 1) * hq],
+                                    &mut part.da[g_off + w * g4q..g_off + (w + 1) * g4q],
+                                );
+                            }
+                        },
+                    );
+                    if t > 0 {
+                        // This part's share of dh_{t−1}: da_t[:, U_q] · W_hh[:, U_q]ᵀ.
+                        gemm(
+                            T::ONE,
+                            View::new(&part.da[g_off..g_off + batch * g4q], batch, g4q),
+                            View::new(&wq[ni * g4q..], nh, g4q).t(),
+                            T::ZERO,
+                            ViewMut::new(&mut partial_out[..batch * nh], batch, nh),
+                            Par::Seq,
+                        );
+                        return;
+                    }
+                    // t = 0: this part's weight and bias gradients.
+                    let (g_w, g_b) = g_block.split_at_mut(zw * g4q);
+                    part_weight_grads(part, sh, cap, batch, g_w);
+                    g_b.fill(T::ZERO);
+                    for s in 0..ns {
+                        let rows = &part.da[s * cap * g4q..s * cap * g4q + batch * g4q];
+                        for r in rows.chunks_exact(g4q) {
+                            for (gb, &d) in g_b.iter_mut().zip(r) {
+                                *gb += d;
+                            }
+                        }
+                    }
+                });
+        }
+    }
+}
+
+/// dWt[:, U_q] = Σ_t Z_tᵀ da_t[:, U_q] into `g_w` ((I+H) × 4|U_q|, overwritten). A full batch
+/// holds the rows of all steps contiguously: one product for the input rows (all steps) and one
+/// for the hidden rows (steps 1..S; h_{−1} = 0 contributes nothing); a partial batch goes step
+/// by step.
+fn part_weight_grads<T: Float>(
+    part: &Part<T>,
+    sh: LstmShape,
+    cap: usize,
+    batch: usize,
+    g_w: &mut [T],
+) {
+    let (ni, nh, ns, zw) = (sh.input, sh.hidden, sh.steps, sh.z_width());
+    let g4q = 4 * part.hq;
+    if batch == cap {
+        let rows = ns * batch;
+        let (g_in, g_hid) = g_w.split_at_mut(ni * g4q);
+        gemm(
+            T::ONE,
+            View::with_stride(&part.z[..rows * zw], rows, ni, zw).t(),
+            View::new(&part.da[..rows * g4q], rows, g4q),
+            T::ZERO,
+            ViewMut::new(g_in, ni, g4q),
+            Par::Seq,
+        );
+        if ns > 1 {
+            let r1 = (ns - 1) * batch;
+            gemm(
+                T::ONE,
+                View::with_stride(&part.z[batch * zw + ni..rows * zw], r1, nh, zw).t(),
+                View::new(&part.da[batch * g4q..rows * g4q], r1, g4q),
+                T::ZERO,
+                ViewMut::new(g_hid, nh, g4q),
+                Par::Seq,
+            );
+        } else {
+            g_hid.fill(T::ZERO);
+        }
+        return;
+    }
+    g_w.fill(T::ZERO);
+    for t in 0..ns {
+        let z = &part.z[t * cap * zw..t * cap * zw + batch * zw];
+        let da = &part.da[t * cap * g4q..t * cap * g4q + batch * g4q];
+        let rows = if t == 0 { ni } else { zw };
+        gemm(
+            T::ONE,
+            View::with_stride(z, batch, rows, zw).t(),
+            View::new(da, batch, g4q),
+            T::ONE,
+            ViewMut::new(&mut g_w[..rows * g4q], rows, g4q),
+            Par::Seq,
+        );
+    }
+}
+
+impl<T: Float> Lstm<T> {
+    /// This model's parameters in `layout`'s split layout.
+    pub fn to_split(&self, layout: &SplitLayout) -> Vec<T> {
+        let mut v = vec![T::ZERO; self.params.len()];
+        layout.pack(&self.params, &mut v);
+        v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn setup(hidden: usize, batch: usize) -> (Lstm<f64>, Vec<f64>, Vec<f64>) {
+        let shape = LstmShape {
+            input: 5,
+            hidden,
+            output: 3,
+            steps: 4,
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let l = Lstm::<f64>::init(shape, &mut rng);
+        use rand::Rng;
+        let x = (0..batch * 4 * 5)
+            .map(|_| rng.gen_range(-1.5..1.5))
+            .collect();
+        let dy = (0..batch * 3).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        (l, x, dy)
+    }
+
+    /// The reference: [`Lstm::forward`] and [`Lstm::backward`] (checked against central
+    /// differences in lstm.rs) on a training workspace.
+    fn reference(l: &Lstm<f64>, x: &[f64], dy: &[f64], batch: usize) -> (Vec<f64>, Vec<f64>) {
+        let mut ws = crate::lstm::Workspace::new(&l.shape, batch, true);
+        let mut out = vec![0.0; batch * 3];
+        l.forward(x, batch, &mut ws, &mut out);
+        let mut grad = vec![0.0; l.params.len()];
+        l.backward(dy, &mut ws, &mut grad);
+        (out, grad)
+    }
+
+    #[test]
+    fn pack_and_unpack_are_inverse_and_one_part_is_the_standard_layout() {
+        let (l, _, _) = setup(7, 1);
+        for parts in [1, 2, 3, 7, 20] {
+            let layout = SplitLayout::new(l.shape, parts);
+            assert_eq!(layout.parts(), parts.min(7));
+            let split = l.to_split(&layout);
+            if parts == 1 {
+                assert_eq!(split, l.params);
+            } else {
+                assert_ne!(split, l.params);
+            }
+            let mut back = vec![0.0; split.len()];
+            layout.unpack(&split, &mut back);
+            assert_eq!(back, l.params, "parts {parts}");
+        }
+    }
+
+    #[test]
+    fn split_passes_match_the_whole_model_passes_in_f64() {
+        for (hidden, parts, batch, cap) in [(6, 1, 4, 4), (6, 2, 4, 4), (7, 3, 3, 5), (9, 4, 5, 5)]
+        {
+            let (l, x, dy) = setup(hidden, batch);
+            let (out_ref, grad_ref) = reference(&l, &x, &dy, batch);
+            let layout = SplitLayout::new(l.shape, parts);
+            let params = l.to_split(&layout);
+            let mut pass = SplitPass::<f64>::new(layout.clone(), cap);
+            let mut out = vec![0.0; batch * 3];
+            // Garbage in the gradient: backward overwrites every entry.
+            let mut grad = vec![f64::NAN; params.len()];
+            for _ in 0..2 {
+                pass.forward(&params, &x, batch, &mut out);
+                pass.backward(&params, &dy, &mut grad);
+            }
+            let mut g_std = vec![0.0; grad.len()];
+            layout.unpack(&grad, &mut g_std);
+            for (a, b) in out.iter().zip(&out_ref) {
+                assert!(
+                    (a - b).abs() <= 1e-12,
+                    "H {hidden} P {parts}: out {a} vs {b}"
+                );
+            }
+            for (k, (a, b)) in g_std.iter().zip(&grad_ref).enumerate() {
+                assert!(
+                    (a - b).abs() <= 1e-12 * (1.0 + b.abs()),
+                    "H {hidden} P {parts} batch {batch}/{cap}: grad[{k}] {a} vs {b}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn one_part_gives_the_whole_model_bits_in_f32() {
+        let (l, x, dy) = setup(16, 8);
+        let l = l.cast::<f32>();
+        let x: Vec<f32> = x.iter().map(|&v| v as f32).collect();
+        let dy: Vec<f32> = dy.iter().map(|&v| v as f32).collect();
+        let mut ws = crate::lstm::Workspace::new(&l.shape, 8, true);
+        let mut out_ref = vec![0.0; 24];
+        l.forward(&x, 8, &mut ws, &mut out_ref);
+        let mut grad_ref = vec![0.0; l.params.len()];
+        l.backward(&dy, &mut ws, &mut grad_ref);
+        let layout = SplitLayout::new(l.shape, 1);
+        let mut pass = SplitPass::<f32>::new(layout, 8);
+        let mut out = vec![0.0; 24];
+        let mut grad = vec![0.0; l.params.len()];
+        pass.forward(&l.params, &x, 8, &mut out);
+        pass.backward(&l.params, &dy, &mut grad);
+        assert_eq!(out, out_ref);
+        assert_eq!(grad, grad_ref);
+    }
+}
