@@ -16,6 +16,10 @@
 //! `A_t (B×4H) = Z_t (B×(I+H)) · Wt` with `Z_t = [x_t | h_{t−1}]` row-wise; at t = 0 only the
 //! input rows of Wt are used (h_{−1} = 0). The head is stored as `Vt = Vᵀ` (H × O).
 //! The flat parameter vector is `[Wt, b, Vt, c]` ([`LstmShape`] gives the offsets).
+//!
+//! [`Lstm::forward`] on a training workspace and [`Lstm::backward`] are the whole-model passes,
+//! checked against central differences in f64. [`crate::train()`] runs the same equations split
+//! by hidden units across threads ([`crate::split`]), which is checked against these.
 
 use pcm_num::{
     gemm, gemm_rows, lstm_cell, sigmoid_inplace, tanh_inplace, Float, Par, View, ViewMut,
