@@ -17,65 +17,18 @@
 //! input rows of Wt are used (h_{−1} = 0). The head is stored as `Vt = Vᵀ` (H × O).
 //! The flat parameter vector is `[Wt, b, Vt, c]` ([`LstmShape`] gives the offsets).
 //!
-//! [`Lstm::forward`] on a training workspace and [`Lstm::backward`] are the whole-model passes,
-//! checked against central differences in f64. [`crate::train()`] runs the same equations split
-//! by hidden units across threads ([`crate::split`]), which is checked against these.
+//! The training passes ([`Lstm::forward`] on a training workspace, [`Lstm::backward`]) are
+//! [`crate::split`]'s with one part, checked here against central differences in f64;
+//! [`crate::train()`] runs them with the hidden units split across the threads.
 
-use pcm_num::{
-    gemm, gemm_rows, lstm_cell, sigmoid_inplace, tanh_inplace, Float, Par, View, ViewMut,
-};
+use crate::split::{SplitLayout, SplitPass};
+use pcm_num::{gemm, gemm_rows, lstm_cell, Float, Par, View, ViewMut};
 use rand::Rng;
 
 /// |v| below which cell states and gate gradients are set to 0: keeps every number the
 /// products see normal (subnormal f32 arithmetic is ~100× slower on x86; saturated gates
 /// produce them otherwise). Far below anything that changes a result.
-const FLUSH: f64 = 1e-30;
-
-#[inline(always)]
-pub(crate) fn flush<T: Float>(v: T) -> T {
-    if v.abs() < T::from_f64(FLUSH) {
-        T::ZERO
-    } else {
-        v
-    }
-}
-
-/// One window's gate gradients at one step (the loop of [`Lstm::backward`]): from the gates
-/// `gr = [i f g o]`, tanh c_t, c_{t−1} (`None` at t = 0) and dh_t, it writes
-/// da = [da_i da_f da_g da_o] and turns dc_t⁺ into dc_{t−1}⁺ in place. All slices are one
-/// window's (H or 4H long), so the loop runs without bounds checks and vectorises.
-#[inline(always)]
-pub(crate) fn gate_grads<T: Float>(
-    gr: &[T],
-    tc: &[T],
-    cp: Option<&[T]>,
-    dh: &[T],
-    dc: &mut [T],
-    da: &mut [T],
-) {
-    let nh = tc.len();
-    let (gi, rest) = gr[..4 * nh].split_at(nh);
-    let (gf, rest) = rest.split_at(nh);
-    let (gg, go) = rest.split_at(nh);
-    let (dai, rest) = da[..4 * nh].split_at_mut(nh);
-    let (daf, rest) = rest.split_at_mut(nh);
-    let (dag, dao) = rest.split_at_mut(nh);
-    let (dh, dc, cp) = (&dh[..nh], &mut dc[..nh], cp.map(|c| &c[..nh]));
-    for j in 0..nh {
-        let (iv, fv, gv, ov) = (gi[j], gf[j], gg[j], go[j]);
-        let tcv = tc[j];
-        let dct = dc[j] + dh[j] * ov * (T::ONE - tcv * tcv);
-        let cpv = match cp {
-            Some(c) => c[j],
-            None => T::ZERO,
-        };
-        dai[j] = flush(dct * gv * iv * (T::ONE - iv));
-        daf[j] = flush(dct * cpv * fv * (T::ONE - fv));
-        dag[j] = flush(dct * iv * (T::ONE - gv * gv));
-        dao[j] = flush(dh[j] * tcv * ov * (T::ONE - ov));
-        dc[j] = flush(dct * fv);
-    }
-}
+pub(crate) const FLUSH: f64 = 1e-30;
 
 /// Sizes of an [`Lstm`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -130,38 +83,38 @@ pub struct Lstm<T> {
 #[derive(Debug, Clone)]
 pub struct Workspace<T> {
     capacity: usize,
-    train: bool,
-    batch: usize,
+    /// Inference: Z of the current and the next step, the gates, c and h_{S−1}.
     z: Vec<T>,
     gates: Vec<T>,
     c: Vec<T>,
-    tc: Vec<T>,
     h_last: Vec<T>,
-    da: Vec<T>,
-    dh: Vec<T>,
-    dc: Vec<T>,
+    /// Training: the passes of [`crate::split`] with one part, and their gradient.
+    train: Option<Box<(SplitPass<T>, Vec<T>)>>,
 }
 
 impl<T: Float> Workspace<T> {
     /// Buffers for up to `capacity` windows. `train` keeps every step's activations, as the
     /// backward pass needs; inference (`false`) keeps only the current step.
     pub fn new(shape: &LstmShape, capacity: usize, train: bool) -> Self {
-        let s_keep = if train { shape.steps } else { 1 };
-        let z_keep = if train { shape.steps } else { 2 };
-        let (h, g) = (shape.hidden, shape.gates());
         let zero = |n: usize| vec![T::ZERO; n];
+        if train {
+            let pass = SplitPass::new(SplitLayout::new(*shape, 1), capacity);
+            return Self {
+                capacity,
+                z: Vec::new(),
+                gates: Vec::new(),
+                c: Vec::new(),
+                h_last: Vec::new(),
+                train: Some(Box::new((pass, zero(shape.n_params())))),
+            };
+        }
         Self {
             capacity,
-            train,
-            batch: 0,
-            z: zero(z_keep * capacity * shape.z_width()),
-            gates: zero(s_keep * capacity * g),
-            c: zero(s_keep * capacity * h),
-            tc: zero(if train { shape.steps * capacity * h } else { 0 }),
-            h_last: zero(capacity * h),
-            da: zero(if train { shape.steps * capacity * g } else { 0 }),
-            dh: zero(if train { capacity * h } else { 0 }),
-            dc: zero(if train { capacity * h } else { 0 }),
+            z: zero(2 * capacity * shape.z_width()),
+            gates: zero(capacity * shape.gates()),
+            c: zero(capacity * shape.hidden),
+            h_last: zero(capacity * shape.hidden),
+            train: None,
         }
     }
 
@@ -197,11 +150,12 @@ impl<T: Float> Lstm<T> {
     /// Forward pass over `batch` windows.
     ///
     /// `x` holds the inputs window-major: `x[(w·S + t)·I + i]`; `out` receives the outputs,
-    /// `out[w·O + o]`. In a training workspace, every step's activations stay in `ws` for
-    /// [`Lstm::backward`]. An inference workspace takes the fast path: the gate products by
-    /// [`pcm_num::gemm_rows`] (no per-call packing of Wt) and bias, nonlinearities, cell update
-    /// and h_t in one pass per window by [`pcm_num::lstm_cell`]; same equations, f32 results
-    /// within rounding (≈ 1e-7) of the training path's.
+    /// `out[w·O + o]`. A training workspace runs [`SplitPass::forward`] with one part: every
+    /// step's activations stay in `ws` for [`Lstm::backward`]. An inference workspace takes the
+    /// fast path: the gate products by [`pcm_num::gemm_rows`] (no per-call packing of Wt) and
+    /// bias, nonlinearities, cell update and h_t in one pass per window by
+    /// [`pcm_num::lstm_cell`]; same equations, f32 results within rounding (≈ 1e-7) of the
+    /// training path's.
     ///
     /// # Panics
     /// If `batch > ws.capacity()` or the slices are shorter than `batch` windows need.
@@ -215,25 +169,27 @@ impl<T: Float> Lstm<T> {
             ws.capacity
         );
         assert!(x.len() >= batch * ns * ni && out.len() >= batch * no);
-        ws.batch = batch;
+        if let Some(train) = &mut ws.train {
+            // One part: the split layout is the standard one.
+            train.0.forward(&self.params, x, batch, out);
+            return;
+        }
         let cap = ws.capacity;
         let wt = &self.params[..sh.off_b()];
         let bias = &self.params[sh.off_b()..sh.off_v()];
         let vt = &self.params[sh.off_v()..sh.off_c()];
         let cb = &self.params[sh.off_c()..];
         for t in 0..ns {
-            let zs = if ws.train { t } else { t % 2 };
-            let gs = if ws.train { t } else { 0 };
-            let z_off = zs * cap * zw;
+            let z_off = (t % 2) * cap * zw;
             // Inputs of step t into the first I columns of Z_t.
             for w in 0..batch {
                 let src = &x[(w * ns + t) * ni..(w * ns + t + 1) * ni];
                 ws.z[z_off + w * zw..z_off + w * zw + ni].copy_from_slice(src);
             }
-            let g_off = gs * cap * g4;
-            let gates = &mut ws.gates[g_off..g_off + batch * g4];
+            let gates = &mut ws.gates[..batch * g4];
             let z = &ws.z[z_off..z_off + batch * zw];
-            // A_t = Z_t · Wt; at t = 0 only the input rows (h_{−1} = 0).
+            // A_t = Z_t · Wt by the small-m kernel (reads Wt in place, no packing per call);
+            // at t = 0 only the input rows (h_{−1} = 0).
             let (za, wa) = if t == 0 {
                 (
                     View::with_stride(z, batch, ni, zw),
@@ -242,79 +198,18 @@ impl<T: Float> Lstm<T> {
             } else {
                 (View::new(z, batch, zw), View::new(wt, zw, g4))
             };
-            if ws.train {
-                gemm(
-                    T::ONE,
-                    za,
-                    wa,
-                    T::ZERO,
-                    ViewMut::new(gates, batch, g4),
-                    Par::Seq,
-                );
-            } else {
-                // Inference: the small-m kernel (reads Wt in place, no packing per call).
-                gemm_rows(za, wa, ViewMut::new(gates, batch, g4), false);
-            }
-            // Nonlinearities and the cell update, window by window.
-            let c_prev_off = if ws.train && t > 0 {
-                (t - 1) * cap * nh
-            } else {
-                0
-            };
-            let c_off = gs * cap * nh;
-            let next_z_off = if t + 1 < ns {
-                Some((if ws.train { t + 1 } else { (t + 1) % 2 }) * cap * zw)
-            } else {
-                None
-            };
-            if !ws.train {
-                // Inference: bias, nonlinearities, cell update and h_t in one fused pass per
-                // window; c_t overwrites c_{t−1}, h_t goes straight into Z_{t+1} (or h_last).
-                for w in 0..batch {
-                    let row = &ws.gates[g_off + w * g4..g_off + (w + 1) * g4];
-                    let cw = &mut ws.c[w * nh..(w + 1) * nh];
-                    let hdst: &mut [T] = match next_z_off {
-                        Some(nz) => &mut ws.z[nz + w * zw + ni..nz + (w + 1) * zw],
-                        None => &mut ws.h_last[w * nh..(w + 1) * nh],
-                    };
-                    lstm_cell(row, bias, cw, hdst, t == 0, T::from_f64(FLUSH));
-                }
-                continue;
-            }
+            gemm_rows(za, wa, ViewMut::new(gates, batch, g4), false);
+            // Bias, nonlinearities, cell update and h_t in one fused pass per window; c_t
+            // overwrites c_{t−1}, h_t goes straight into Z_{t+1} (or h_last).
+            let next_z_off = (t + 1 < ns).then(|| ((t + 1) % 2) * cap * zw);
             for w in 0..batch {
-                let row = &mut ws.gates[g_off + w * g4..g_off + (w + 1) * g4];
-                for (a, &bv) in row.iter_mut().zip(bias) {
-                    *a += bv;
-                }
-                sigmoid_inplace(&mut row[..2 * nh]);
-                tanh_inplace(&mut row[2 * nh..3 * nh]);
-                sigmoid_inplace(&mut row[3 * nh..]);
-                let (ifg, og) = row.split_at(3 * nh);
-                let (ig, rest) = ifg.split_at(nh);
-                let (fg, gg) = rest.split_at(nh);
-                // c_t (in place over c_{t−1} in inference).
-                for j in 0..nh {
-                    let cp = if t == 0 {
-                        T::ZERO
-                    } else {
-                        ws.c[c_prev_off + w * nh + j]
-                    };
-                    ws.c[c_off + w * nh + j] = flush(fg[j] * cp + ig[j] * gg[j]);
-                }
-                let cw = &ws.c[c_off + w * nh..c_off + (w + 1) * nh];
+                let row = &ws.gates[w * g4..(w + 1) * g4];
+                let cw = &mut ws.c[w * nh..(w + 1) * nh];
                 let hdst: &mut [T] = match next_z_off {
                     Some(nz) => &mut ws.z[nz + w * zw + ni..nz + (w + 1) * zw],
                     None => &mut ws.h_last[w * nh..(w + 1) * nh],
                 };
-                hdst.copy_from_slice(cw);
-                tanh_inplace(hdst);
-                if ws.train {
-                    let tco = t * cap * nh + w * nh;
-                    ws.tc[tco..tco + nh].copy_from_slice(hdst);
-                }
-                for (hv, &ov) in hdst.iter_mut().zip(og) {
-                    *hv *= ov;
-                }
+                lstm_cell(row, bias, cw, hdst, t == 0, T::from_f64(FLUSH));
             }
         }
         // Head: out = h_last · Vt + c.
@@ -347,128 +242,15 @@ impl<T: Float> Lstm<T> {
     /// # Panics
     /// If `ws` is not a training workspace or the slices are too short.
     pub fn backward(&self, dy: &[T], ws: &mut Workspace<T>, grad: &mut [T]) {
-        let sh = self.shape;
-        let (ni, nh, no, ns) = (sh.input, sh.hidden, sh.output, sh.steps);
-        let (zw, g4) = (sh.z_width(), sh.gates());
-        assert!(ws.train, "backward needs a training workspace");
-        assert!(grad.len() == sh.n_params());
-        let batch = ws.batch;
-        let cap = ws.capacity;
-        assert!(dy.len() >= batch * no);
-        let wt = &self.params[..sh.off_b()];
-        let vt = &self.params[sh.off_v()..sh.off_c()];
-        let (g_wt, rest) = grad.split_at_mut(sh.off_b());
-        let (g_b, rest) = rest.split_at_mut(g4);
-        let (g_vt, g_c) = rest.split_at_mut(nh * no);
-        // Head.
-        gemm(
-            T::ONE,
-            View::new(&ws.h_last[..batch * nh], batch, nh).t(),
-            View::new(&dy[..batch * no], batch, no),
-            T::ONE,
-            ViewMut::new(g_vt, nh, no),
-            Par::Seq,
-        );
-        for w in 0..batch {
-            for (gc, &d) in g_c.iter_mut().zip(&dy[w * no..(w + 1) * no]) {
-                *gc += d;
-            }
-        }
-        gemm(
-            T::ONE,
-            View::new(&dy[..batch * no], batch, no),
-            View::new(vt, nh, no).t(),
-            T::ZERO,
-            ViewMut::new(&mut ws.dh[..batch * nh], batch, nh),
-            Par::Seq,
-        );
-        ws.dc[..batch * nh].fill(T::ZERO);
-        let isa = pcm_num::isa();
-        for t in (0..ns).rev() {
-            let g_off = t * cap * g4;
-            let c_off = t * cap * nh;
-            // The gate gradients, compiled for the widest instruction set (plain IEEE
-            // arithmetic: the same bits on every path).
-            pcm_num::dispatch(
-                isa,
-                #[inline(always)]
-                || {
-                    for w in 0..batch {
-                        let cp = (t > 0).then(|| {
-                            let o = c_off - cap * nh + w * nh;
-                            &ws.c[o..o + nh]
-                        });
-                        gate_grads(
-                            &ws.gates[g_off + w * g4..g_off + (w + 1) * g4],
-                            &ws.tc[c_off + w * nh..c_off + (w + 1) * nh],
-                            cp,
-                            &ws.dh[w * nh..(w + 1) * nh],
-                            &mut ws.dc[w * nh..(w + 1) * nh],
-                            &mut ws.da[g_off + w * g4..g_off + (w + 1) * g4],
-                        );
-                    }
-                },
-            );
-            if t > 0 {
-                // dh_{t−1} = da_t · W_hhᵀ, W_hhᵀ = rows I.. of Wt.
-                gemm(
-                    T::ONE,
-                    View::new(&ws.da[g_off..g_off + batch * g4], batch, g4),
-                    View::new(&wt[ni * g4..], nh, g4).t(),
-                    T::ZERO,
-                    ViewMut::new(&mut ws.dh[..batch * nh], batch, nh),
-                    Par::Seq,
-                );
-            }
-        }
-        // Weight gradients. A full workspace holds the rows of all steps contiguously: one
-        // product for the input rows (all steps) and one for the hidden rows (steps 1..S; h_{−1}
-        // = 0 contributes nothing); a partial batch goes step by step.
-        if batch == cap {
-            let rows = ns * batch;
-            gemm(
-                T::ONE,
-                View::with_stride(&ws.z[..rows * zw], rows, ni, zw).t(),
-                View::new(&ws.da[..rows * g4], rows, g4),
-                T::ONE,
-                ViewMut::new(&mut g_wt[..ni * g4], ni, g4),
-                Par::Seq,
-            );
-            if ns > 1 {
-                let r1 = (ns - 1) * batch;
-                gemm(
-                    T::ONE,
-                    View::with_stride(&ws.z[batch * zw + ni..ns * batch * zw], r1, nh, zw).t(),
-                    View::new(&ws.da[batch * g4..rows * g4], r1, g4),
-                    T::ONE,
-                    ViewMut::new(&mut g_wt[ni * g4..], nh, g4),
-                    Par::Seq,
-                );
-            }
-            for r in 0..rows {
-                for (gb, &d) in g_b.iter_mut().zip(&ws.da[r * g4..(r + 1) * g4]) {
-                    *gb += d;
-                }
-            }
-            return;
-        }
-        for t in 0..ns {
-            let z = &ws.z[t * cap * zw..t * cap * zw + batch * zw];
-            let da = &ws.da[t * cap * g4..t * cap * g4 + batch * g4];
-            let rows = if t == 0 { ni } else { zw };
-            gemm(
-                T::ONE,
-                View::with_stride(z, batch, rows, zw).t(),
-                View::new(da, batch, g4),
-                T::ONE,
-                ViewMut::new(&mut g_wt[..rows * g4], rows, g4),
-                Par::Seq,
-            );
-            for w in 0..batch {
-                for (gb, &d) in g_b.iter_mut().zip(&da[w * g4..(w + 1) * g4]) {
-                    *gb += d;
-                }
-            }
+        let train = ws
+            .train
+            .as_mut()
+            .expect("backward needs a training workspace");
+        assert!(grad.len() == self.shape.n_params());
+        let (pass, g) = &mut **train;
+        pass.backward(&self.params, dy, g);
+        for (a, &b) in grad.iter_mut().zip(g.iter()) {
+            *a += b;
         }
     }
 }

@@ -21,8 +21,9 @@
 //!
 //! Why: a mini-batch of 32 split into two chunks of 16 windows makes both threads stream the
 //! whole 670 KB of Wt several times per batch, from the shared cache. Split by units, each
-//! thread reads only its own half of Wt, which stays in its core's L2 cache, and its products
-//! have all 32 rows.
+//! thread reads only its own half of Wt (small enough for a core's L2 cache), its products
+//! have all 32 rows, and there is no per-thread gradient to sum. On the 2-core VM of
+//! BENCHMARKS.md that took 14 % off the training time (bench/results/lstm.md).
 //!
 //! Parameters and gradients are kept in the **split layout** ([`SplitLayout`]): part q's gate
 //! columns of Wt, then its bias, as one contiguous block `[Wt_q (I+H) × 4|U_q| | b_q]`, the
@@ -30,9 +31,55 @@
 //! split layout is the standard one. Adam is element-wise, so it runs on the split layout as it
 //! is; [`SplitLayout::pack`] and [`SplitLayout::unpack`] convert.
 
-use crate::lstm::{flush, gate_grads, Lstm, LstmShape};
+use crate::lstm::{Lstm, LstmShape, FLUSH};
 use pcm_num::{gemm, sigmoid_inplace, tanh_inplace, Float, Par, View, ViewMut};
 use rayon::prelude::*;
+
+#[inline(always)]
+fn flush<T: Float>(v: T) -> T {
+    if v.abs() < T::from_f64(FLUSH) {
+        T::ZERO
+    } else {
+        v
+    }
+}
+
+/// One window's gate gradients at one step (the loop of [`SplitPass::backward`]): from the gates
+/// `gr = [i f g o]`, tanh c_t, c_{t−1} (`None` at t = 0) and dh_t, it writes
+/// da = [da_i da_f da_g da_o] and turns dc_t⁺ into dc_{t−1}⁺ in place. All slices are one
+/// window's (H or 4H long), so the loop runs without bounds checks and vectorises.
+#[inline(always)]
+fn gate_grads<T: Float>(
+    gr: &[T],
+    tc: &[T],
+    cp: Option<&[T]>,
+    dh: &[T],
+    dc: &mut [T],
+    da: &mut [T],
+) {
+    let nh = tc.len();
+    let (gi, rest) = gr[..4 * nh].split_at(nh);
+    let (gf, rest) = rest.split_at(nh);
+    let (gg, go) = rest.split_at(nh);
+    let (dai, rest) = da[..4 * nh].split_at_mut(nh);
+    let (daf, rest) = rest.split_at_mut(nh);
+    let (dag, dao) = rest.split_at_mut(nh);
+    let (dh, dc, cp) = (&dh[..nh], &mut dc[..nh], cp.map(|c| &c[..nh]));
+    for j in 0..nh {
+        let (iv, fv, gv, ov) = (gi[j], gf[j], gg[j], go[j]);
+        let tcv = tc[j];
+        let dct = dc[j] + dh[j] * ov * (T::ONE - tcv * tcv);
+        let cpv = match cp {
+            Some(c) => c[j],
+            None => T::ZERO,
+        };
+        dai[j] = flush(dct * gv * iv * (T::ONE - iv));
+        daf[j] = flush(dct * cpv * fv * (T::ONE - fv));
+        dag[j] = flush(dct * iv * (T::ONE - gv * gv));
+        dao[j] = flush(dh[j] * tcv * ov * (T::ONE - ov));
+        dc[j] = flush(dct * fv);
+    }
+}
 
 /// How the hidden units are split into parts, and the flat split layout of the parameters.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -210,12 +257,7 @@ impl<T: Float> SplitPass<T> {
         let hb = self.h_block;
         let np = self.parts.len();
         for t in 0..ns {
-            let (first, second) = self.h.split_at_mut(np * hb);
-            let (cur, prev) = if t % 2 == 0 {
-                (first, &*second)
-            } else {
-                (second, &*first)
-            };
+            let (cur, prev) = step_buffers(&mut self.h, t);
             self.parts
                 .par_iter_mut()
                 .zip(cur.par_chunks_mut(hb))
@@ -359,12 +401,7 @@ impl<T: Float> SplitPass<T> {
         let np = self.parts.len();
         let isa = pcm_num::isa();
         for t in (0..ns).rev() {
-            let (first, second) = self.partial.split_at_mut(np * pb);
-            let (cur, prev) = if t % 2 == 0 {
-                (first, &*second)
-            } else {
-                (second, &*first)
-            };
+            let (cur, prev) = step_buffers(&mut self.partial, t);
             self.parts
                 .par_iter_mut()
                 .zip(cur.par_chunks_mut(pb))
@@ -449,6 +486,17 @@ impl<T: Float> SplitPass<T> {
                     }
                 });
         }
+    }
+}
+
+/// The two halves of a buffer that alternates between steps: step t writes half t mod 2 and
+/// reads the other, which step t ∓ 1 wrote.
+fn step_buffers<T>(buf: &mut [T], t: usize) -> (&mut [T], &[T]) {
+    let (first, second) = buf.split_at_mut(buf.len() / 2);
+    if t.is_multiple_of(2) {
+        (first, second)
+    } else {
+        (second, first)
     }
 }
 
@@ -538,8 +586,8 @@ mod tests {
         (l, x, dy)
     }
 
-    /// The reference: [`Lstm::forward`] and [`Lstm::backward`] (checked against central
-    /// differences in lstm.rs) on a training workspace.
+    /// The reference: [`Lstm::forward`] and [`Lstm::backward`] on a training workspace, the
+    /// passes with one part, checked against central differences in lstm.rs.
     fn reference(l: &Lstm<f64>, x: &[f64], dy: &[f64], batch: usize) -> (Vec<f64>, Vec<f64>) {
         let mut ws = crate::lstm::Workspace::new(&l.shape, batch, true);
         let mut out = vec![0.0; batch * 3];
@@ -569,7 +617,7 @@ mod tests {
 
     #[test]
     fn split_passes_match_the_whole_model_passes_in_f64() {
-        for (hidden, parts, batch, cap) in [(6, 1, 4, 4), (6, 2, 4, 4), (7, 3, 3, 5), (9, 4, 5, 5)]
+        for (hidden, parts, batch, cap) in [(6, 2, 4, 4), (7, 3, 3, 5), (9, 4, 5, 5), (9, 2, 2, 5)]
         {
             let (l, x, dy) = setup(hidden, batch);
             let (out_ref, grad_ref) = reference(&l, &x, &dy, batch);
@@ -598,26 +646,5 @@ mod tests {
                 );
             }
         }
-    }
-
-    #[test]
-    fn one_part_gives_the_whole_model_bits_in_f32() {
-        let (l, x, dy) = setup(16, 8);
-        let l = l.cast::<f32>();
-        let x: Vec<f32> = x.iter().map(|&v| v as f32).collect();
-        let dy: Vec<f32> = dy.iter().map(|&v| v as f32).collect();
-        let mut ws = crate::lstm::Workspace::new(&l.shape, 8, true);
-        let mut out_ref = vec![0.0; 24];
-        l.forward(&x, 8, &mut ws, &mut out_ref);
-        let mut grad_ref = vec![0.0; l.params.len()];
-        l.backward(&dy, &mut ws, &mut grad_ref);
-        let layout = SplitLayout::new(l.shape, 1);
-        let mut pass = SplitPass::<f32>::new(layout, 8);
-        let mut out = vec![0.0; 24];
-        let mut grad = vec![0.0; l.params.len()];
-        pass.forward(&l.params, &x, 8, &mut out);
-        pass.backward(&l.params, &dy, &mut grad);
-        assert_eq!(out, out_ref);
-        assert_eq!(grad, grad_ref);
     }
 }
