@@ -23,7 +23,9 @@
 //! whole 670 KB of Wt several times per batch, from the shared cache. Split by units, each
 //! thread reads only its own half of Wt (small enough for a core's L2 cache), its products
 //! have all 32 rows, and there is no per-thread gradient to sum. On the 2-core VM of
-//! BENCHMARKS.md that took 14 % off the training time (bench/results/lstm.md).
+//! BENCHMARKS.md that took 14–18 % off the training time (bench/results/lstm.md). With one
+//! part these are the whole-model passes ([`Lstm::forward`] on a training workspace,
+//! [`Lstm::backward`]).
 //!
 //! Parameters and gradients are kept in the **split layout** ([`SplitLayout`]): part q's gate
 //! columns of Wt, then its bias, as one contiguous block `[Wt_q (I+H) × 4|U_q| | b_q]`, the
@@ -35,6 +37,7 @@ use crate::lstm::{Lstm, LstmShape, FLUSH};
 use pcm_num::{gemm, sigmoid_inplace, tanh_inplace, Float, Par, View, ViewMut};
 use rayon::prelude::*;
 
+/// v, or 0 when |v| < [`FLUSH`] (see there).
 #[inline(always)]
 fn flush<T: Float>(v: T) -> T {
     if v.abs() < T::from_f64(FLUSH) {
