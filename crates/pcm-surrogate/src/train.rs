@@ -243,8 +243,9 @@ pub struct TrainOutcome {
     pub stopped_early: bool,
 }
 
-/// Parameters per part of the element-wise passes over the gradient (sum over chunks, clipping,
-/// Adam) that run in parallel: 64 KiB of f32, about ten parts for the default surrogate.
+/// Parameters per part of the element-wise passes over the gradient (finiteness check,
+/// clipping, Adam) that run in parallel: 64 KiB of f32, about ten parts for the default
+/// surrogate.
 pub(crate) const PART: usize = 16_384;
 
 /// Fewest hidden units per part of the split training pass: smaller parts lose more to the
@@ -314,9 +315,8 @@ pub fn train(
     // The batch's passes split by hidden units, one part per thread (see `split`): parameters
     // and Adam's moments live in the split layout during training.
     let parts = threads.min(shape.hidden / MIN_UNITS_PER_PART).max(1);
-    let layout = SplitLayout::new(shape, parts);
-    let mut params = lstm.to_split(&layout);
-    let mut pass = SplitPass::<f32>::new(layout.clone(), cfg.batch_size);
+    let mut pass = SplitPass::<f32>::new(SplitLayout::new(shape, parts), cfg.batch_size);
+    let mut params = lstm.to_split(pass.layout());
     let per = WINDOW * shape.input;
     let mut x = vec![0.0f32; cfg.batch_size * per];
     let mut y_target = vec![0.0f32; cfg.batch_size * 3];
@@ -389,7 +389,7 @@ pub fn train(
             sse_sum += sse;
             batches += 1;
         }
-        layout.unpack(&params, &mut lstm.params);
+        pass.layout().unpack(&params, &mut lstm.params);
         let vpred = predict_set(&lstm, &norm, target, &vw);
         let vm = one_step_metrics(&vpred, &vw.next, &norm.position_std);
         let report = EpochReport {
