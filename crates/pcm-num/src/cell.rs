@@ -87,10 +87,15 @@ pub(crate) fn cell_generic<T: Float>(
 }
 
 /// The f32 loop over [`crate::act`]'s approximations (vectorised by the compiler).
+///
+/// Every slice is cut to exactly H elements before the loop: with the remainders of `a` and
+/// `bias` (which may be longer) or `c` of unknown length, each index needs its own bounds check
+/// and the loop stays scalar, one element at a time with a `call` per check.
 #[inline(always)]
 fn cell_loop_f32(a: &[f32], bias: &[f32], c: &mut [f32], h: &mut [f32], first: bool, flush: f32) {
     use crate::act::{sigmoid_f32, tanh_f32};
     let nh = h.len();
+    let (a, bias, c) = (&a[..4 * nh], &bias[..4 * nh], &mut c[..nh]);
     let (ai, rest) = a.split_at(nh);
     let (af, rest) = rest.split_at(nh);
     let (ag, ao) = rest.split_at(nh);
@@ -379,9 +384,28 @@ mod tests {
                         ("fallback", KernelPath::Fallback, lstm_cell::<f32>),
                         ("loop", KernelPath::Auto, cell_loop_f32),
                     ];
+                    // The portable loop's bits: the AVX2 and fallback kernels compile the same
+                    // IEEE operations, so they must give exactly these (AVX-512 has its own
+                    // approximations and is held to the tolerance only).
+                    let (mut c_loop, mut h_loop) = (c32_0.clone(), vec![0.0f32; nh]);
+                    cell_loop_f32(&a32, &b32, &mut c_loop, &mut h_loop, first, 1e-30);
                     for (name, path, f) in paths {
                         let (mut c, mut h) = (c32_0.clone(), vec![0.0f32; nh]);
                         with_kernel_path(path, || f(&a32, &b32, &mut c, &mut h, first, 1e-30));
+                        if matches!(path, KernelPath::Avx2 | KernelPath::Fallback) {
+                            let bits =
+                                |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                            assert_eq!(
+                                bits(&c),
+                                bits(&c_loop),
+                                "{name} nh={nh}: c differs from the loop"
+                            );
+                            assert_eq!(
+                                bits(&h),
+                                bits(&h_loop),
+                                "{name} nh={nh}: h differs from the loop"
+                            );
+                        }
                         for j in 0..nh {
                             // |c| ≤ 1 + |c_{t−1}|: absolute tolerance scaled with it.
                             let tol_c = 1e-6 * (1.0 + c_ref[j].abs());
