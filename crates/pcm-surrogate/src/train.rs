@@ -243,14 +243,39 @@ pub struct TrainOutcome {
     pub stopped_early: bool,
 }
 
-/// Parameters per part of the element-wise passes over the gradient (finiteness check,
-/// clipping, Adam) that run in parallel: 64 KiB of f32, about ten parts for the default
+/// Parameters per part of the element-wise passes over the gradient (clipping, Adam, the
+/// finiteness check after an overflowing norm) that run in parallel: 64 KiB of f32, about ten parts for the default
 /// surrogate.
 pub(crate) const PART: usize = 16_384;
 
 /// Fewest hidden units per part of the split training pass: smaller parts lose more to the
 /// threads' meeting once per step than they gain.
 const MIN_UNITS_PER_PART: usize = 32;
+
+/// Checks that every entry of `grad` is finite (false if not) and clips it to the Euclidean norm
+/// `max_norm` (0 = no clipping): g ← g · max_norm/‖g‖ when ‖g‖ > max_norm.
+///
+/// One pass gives both: Σg² is finite only if every gᵢ is (an infinity or a NaN carries through
+/// a sum of squares). A non-finite f32 Σg² is either such a gᵢ or an overflow; then the entries
+/// are checked, and an overflowed norm is summed again in f64.
+pub(crate) fn clip_gradient(grad: &mut [f32], max_norm: f64) -> bool {
+    let sq = sum_sq(grad);
+    let sq = if sq.is_finite() {
+        sq as f64
+    } else if grad.par_chunks(PART).all(all_finite) {
+        grad.iter().map(|&g| g as f64 * g as f64).sum()
+    } else {
+        return false;
+    };
+    if max_norm > 0.0 {
+        let norm = sq.sqrt();
+        if norm > max_norm {
+            let s = (max_norm / norm) as f32;
+            grad.par_chunks_mut(PART).for_each(|g| scale(s, g));
+        }
+    }
+    true
+}
 
 /// Mean control period of a dataset (s); 0.1 if it cannot be told.
 fn mean_dt(ds: &Dataset) -> f64 {
@@ -368,20 +393,13 @@ pub fn train(
                 out[k] = s * (out[k] - y_target[k]);
             }
             pass.backward(&params, &out[..n * 3], &mut grad);
-            if !grad.par_chunks(PART).all(all_finite) {
+            if !clip_gradient(&mut grad, cfg.max_grad_norm) {
                 return Err(SurrogateError::NonFiniteLoss {
                     what: "gradient",
                     epoch: epoch + 1,
                     batch: bi,
                     lr,
                 });
-            }
-            if cfg.max_grad_norm > 0.0 {
-                let norm = (sum_sq(&grad) as f64).sqrt();
-                if norm > cfg.max_grad_norm {
-                    let s = (cfg.max_grad_norm / norm) as f32;
-                    grad.par_chunks_mut(PART).for_each(|g| scale(s, g));
-                }
             }
             opt.step_par(&mut params, &grad, PART)
                 .expect("optimiser and parameters have the same length");
