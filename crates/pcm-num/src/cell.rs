@@ -88,9 +88,9 @@ pub(crate) fn cell_generic<T: Float>(
 
 /// The f32 loop over [`crate::act`]'s approximations (vectorised by the compiler).
 ///
-/// Every slice is cut to exactly H elements before the loop: with the remainders of `a` and
-/// `bias` (which may be longer) or `c` of unknown length, each index needs its own bounds check
-/// and the loop stays scalar, one element at a time with a `call` per check.
+/// Every slice is cut to its exact length before the loop (4H for `a` and `bias`, H for `c`):
+/// indexing the remainders of `a` and `bias` (which may be longer) or a `c` of unknown length
+/// needs a bounds check per index, and the loop then stays scalar, one element at a time.
 #[inline(always)]
 fn cell_loop_f32(a: &[f32], bias: &[f32], c: &mut [f32], h: &mut [f32], first: bool, flush: f32) {
     use crate::act::{sigmoid_f32, tanh_f32};

@@ -243,9 +243,9 @@ pub struct TrainOutcome {
     pub stopped_early: bool,
 }
 
-/// Parameters per part of the element-wise passes over the gradient (clipping, Adam, the
-/// finiteness check after an overflowing norm) that run in parallel: 64 KiB of f32, about ten parts for the default
-/// surrogate.
+/// Parameters per part of the element-wise passes over the gradient that run in parallel
+/// (clipping, Adam, the finiteness check after a non-finite norm): 64 KiB of f32, about ten parts
+/// for the default surrogate.
 pub(crate) const PART: usize = 16_384;
 
 /// Fewest hidden units per part of the split training pass: smaller parts lose more to the
