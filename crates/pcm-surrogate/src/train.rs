@@ -260,14 +260,15 @@ const MIN_UNITS_PER_PART: usize = 32;
 /// are checked, and an overflowed norm is summed again in f64.
 pub(crate) fn clip_gradient(grad: &mut [f32], max_norm: f64) -> bool {
     let sq = sum_sq(grad);
-    let sq = if sq.is_finite() {
-        sq as f64
-    } else if grad.par_chunks(PART).all(all_finite) {
-        grad.iter().map(|&g| g as f64 * g as f64).sum()
-    } else {
+    if !sq.is_finite() && !grad.par_chunks(PART).all(all_finite) {
         return false;
-    };
+    }
     if max_norm > 0.0 {
+        let sq = if sq.is_finite() {
+            sq as f64
+        } else {
+            grad.iter().map(|&g| g as f64 * g as f64).sum()
+        };
         let norm = sq.sqrt();
         if norm > max_norm {
             let s = (max_norm / norm) as f32;
