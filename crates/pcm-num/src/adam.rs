@@ -133,6 +133,38 @@ impl<T: Float> Adam<T> {
         Ok(())
     }
 
+    /// The same update as [`Adam::step`], cut into one contiguous range per member of `team`
+    /// (member q updates elements ⌊q·n/T⌋ … ⌊(q+1)·n/T⌋ − 1 of n, T members): bit for bit that
+    /// of [`Adam::step`]. A member whose range holds the parameters it computed the gradient
+    /// of (split LSTM training) finds them in its own cache.
+    ///
+    /// # Errors
+    /// [`NumError::Length`] as [`Adam::step`]; nothing is changed.
+    pub fn step_team(
+        &mut self,
+        team: &mut crate::Team,
+        params: &mut [T],
+        grads: &[T],
+    ) -> Result<(), NumError> {
+        let k = self.begin(params, grads)?;
+        let isa = crate::isa();
+        let members = team.threads();
+        let n = params.len();
+        let mut ranges = Vec::with_capacity(members);
+        let (mut p, mut g, mut m, mut v) = (params, grads, &mut self.m[..], &mut self.v[..]);
+        for q in 0..members {
+            let len = (q + 1) * n / members - q * n / members;
+            let (p0, p1) = p.split_at_mut(len);
+            let (g0, g1) = g.split_at(len);
+            let (m0, m1) = m.split_at_mut(len);
+            let (v0, v1) = v.split_at_mut(len);
+            ranges.push((p0, g0, m0, v0));
+            (p, g, m, v) = (p1, g1, m1, v1);
+        }
+        team.for_each_mut(&mut ranges, |_, (p, g, m, v)| apply(p, g, m, v, &k, isa));
+        Ok(())
+    }
+
     /// Checks the lengths, counts the step and folds both bias corrections into the step
     /// size and ε: α m̂/(√v̂ + ε) = α_t m/(√v + ε_t), α_t = α √(1−β₂ᵗ)/(1−β₁ᵗ),
     /// ε_t = ε √(1−β₂ᵗ).
@@ -316,13 +348,18 @@ mod tests {
         // Parts that do not divide the length, one part, and parts of one element.
         let g: Vec<f32> = varied_grads().iter().map(|&x| x as f32).collect();
         let n = g.len();
-        let run = |part: Option<usize>| {
+        // part: None = serial; (part, false) = rayon, (members, true) = a team of that many.
+        let run = |part: Option<(usize, bool)>| {
             let mut p: Vec<f32> = g.iter().map(|&x| x * 0.5).collect();
             let mut opt = Adam::<f32>::new(AdamConfig::default(), n);
             for t in 0..5 {
                 let gt: Vec<f32> = g.iter().map(|&x| x * (1.0 + t as f32)).collect();
                 match part {
-                    Some(part) => opt.step_par(&mut p, &gt, part).unwrap(),
+                    Some((part, false)) => opt.step_par(&mut p, &gt, part).unwrap(),
+                    Some((members, true)) => {
+                        let mut team = crate::Team::new(members);
+                        opt.step_team(&mut team, &mut p, &gt).unwrap()
+                    }
                     None => opt.step(&mut p, &gt).unwrap(),
                 }
             }
@@ -330,21 +367,29 @@ mod tests {
         };
         let (serial, steps) = run(None);
         assert_eq!(steps, 5);
-        for part in [0, 1, 64, 100, 1003, 5000] {
-            let (par, steps) = run(Some(part));
-            assert_eq!(steps, 5, "part {part}");
-            let same = serial
-                .iter()
-                .zip(&par)
-                .all(|(a, b)| a.to_bits() == b.to_bits());
-            assert!(
-                same,
-                "part {part}: the parallel step changed a parameter's bits"
-            );
+        for part in [0, 1, 3, 64, 100, 1003, 5000] {
+            for on_team in [false, true] {
+                if on_team && !(1..=3).contains(&part) {
+                    continue;
+                }
+                let (par, steps) = run(Some((part, on_team)));
+                assert_eq!(steps, 5, "part {part}");
+                let same = serial
+                    .iter()
+                    .zip(&par)
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(
+                    same,
+                    "part {part} (team {on_team}): the parallel step changed a parameter's bits"
+                );
+            }
         }
         let mut opt = Adam::<f32>::new(AdamConfig::default(), 2);
         let mut p = [1.0f32, 2.0];
         assert!(opt.step_par(&mut p, &[1.0], 1).is_err());
+        assert!(opt
+            .step_team(&mut crate::Team::new(2), &mut p, &[1.0])
+            .is_err());
         assert_eq!((p, opt.steps()), ([1.0, 2.0], 0));
     }
 

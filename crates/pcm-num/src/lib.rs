@@ -12,6 +12,8 @@
 //!   exact f64).
 //! - The fused LSTM cell step of inference, [`lstm_cell`] (bias, gate nonlinearities, cell
 //!   update and hidden output in one pass; AVX-512 for f32 where available).
+//! - [`Team`]: a fork-join team of threads that spin between short parallel regions (the
+//!   per-step meetings of LSTM training), with a fixed member per index.
 //! - Small vector kernels: [`dot`], [`axpy`], [`scale`], [`sum_sq`], [`all_finite`].
 //! - The kernel switch: [`KernelPath`], [`set_kernel_path`], [`with_kernel_path`] (force the
 //!   portable fallback, or cap at AVX2, for the process or one thread; also
@@ -35,6 +37,7 @@ mod float;
 mod gemm;
 mod path;
 mod rows;
+mod team;
 mod vec;
 
 pub use act::{sigmoid_inplace, tanh_inplace, SIGMOID_FLUSH};
@@ -45,6 +48,7 @@ pub use float::Float;
 pub use gemm::{gemm, View, ViewMut};
 pub use path::{dispatch, isa, kernel_path, set_kernel_path, with_kernel_path, Isa, KernelPath};
 pub use rows::gemm_rows;
+pub use team::{Team, SPIN_BEFORE_PARK};
 pub use vec::{all_finite, axpy, dot, scale, sum_sq};
 
 use thiserror::Error;

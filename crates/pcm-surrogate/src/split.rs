@@ -27,6 +27,12 @@
 //! part these are the whole-model passes ([`Lstm::forward`] on a training workspace,
 //! [`Lstm::backward`]).
 //!
+//! The parts run on a [`Team`] (part q on member q, the caller being member 0), not on rayon's
+//! pool: the parts meet 2S times per batch, and a rayon region entered from outside the pool
+//! costs ≈ 13–24 µs there (the caller wakes a sleeping worker and sleeps itself), against
+//! ≈ 1.5 µs for the team, whose members spin between the meetings. Which thread runs a part
+//! does not change its arithmetic, so the bits are those of the rayon version.
+//!
 //! Parameters and gradients are kept in the **split layout** ([`SplitLayout`]): part q's gate
 //! columns of Wt, then its bias, as one contiguous block `[Wt_q (I+H) × 4|U_q| | b_q]`, the
 //! blocks in part order, then the head `[Vt, c]` as in the standard layout. With one part the
@@ -34,8 +40,7 @@
 //! is; [`SplitLayout::pack`] and [`SplitLayout::unpack`] convert.
 
 use crate::lstm::{Lstm, LstmShape, FLUSH};
-use pcm_num::{gemm, sigmoid_inplace, tanh_inplace, Float, Par, View, ViewMut};
-use rayon::prelude::*;
+use pcm_num::{gemm, sigmoid_inplace, tanh_inplace, Float, Par, Team, View, ViewMut};
 
 /// v, or 0 when |v| < [`FLUSH`] (see there).
 #[inline(always)]
@@ -198,6 +203,9 @@ pub struct SplitPass<T> {
     partial: Vec<T>,
     /// h_{S−1} of the whole batch, standard layout: cap × H.
     h_last: Vec<T>,
+    /// One thread per part: part q runs on member q, and the team's members spin between
+    /// the steps' meetings (2 × S per batch) instead of waking from sleep.
+    team: Team,
 }
 
 impl<T: Float> SplitPass<T> {
@@ -231,6 +239,7 @@ impl<T: Float> SplitPass<T> {
             h: zero(2 * np * h_block),
             partial: zero(2 * np * capacity * nh),
             h_last: zero(capacity * nh),
+            team: Team::new(parts.len()),
             parts,
             layout,
         }
@@ -239,6 +248,11 @@ impl<T: Float> SplitPass<T> {
     /// The split.
     pub fn layout(&self) -> &SplitLayout {
         &self.layout
+    }
+
+    /// The team that runs the parts (one member per part), for the other passes of a batch.
+    pub fn team(&mut self) -> &mut Team {
+        &mut self.team
     }
 
     /// Forward pass over `batch` windows with parameters `params` in the split layout; the same
@@ -261,76 +275,75 @@ impl<T: Float> SplitPass<T> {
         let np = self.parts.len();
         for t in 0..ns {
             let (cur, prev) = step_buffers(&mut self.h, t);
-            self.parts
-                .par_iter_mut()
-                .zip(cur.par_chunks_mut(hb))
-                .enumerate()
-                .for_each(|(q, (part, h_out))| {
-                    let hq = part.hq;
-                    let g4q = 4 * hq;
-                    // This part's Z_t: x_t, then every part's h_{t−1}.
-                    let z = &mut part.z[t * cap * zw..t * cap * zw + batch * zw];
-                    for w in 0..batch {
-                        let row = &mut z[w * zw..(w + 1) * zw];
-                        row[..ni].copy_from_slice(&x[(w * ns + t) * ni..(w * ns + t + 1) * ni]);
-                        if t > 0 {
-                            for p in 0..np {
-                                let (u0, hp) = layout.units(p);
-                                row[ni + u0..ni + u0 + hp]
-                                    .copy_from_slice(&prev[p * hb + w * hp..p * hb + (w + 1) * hp]);
-                            }
+            let mut items: Vec<(&mut Part<T>, &mut [T])> =
+                self.parts.iter_mut().zip(cur.chunks_mut(hb)).collect();
+            self.team.for_each_mut(&mut items, |q, (part, h_out)| {
+                let (part, h_out) = (&mut **part, &mut **h_out);
+                let hq = part.hq;
+                let g4q = 4 * hq;
+                // This part's Z_t: x_t, then every part's h_{t−1}.
+                let z = &mut part.z[t * cap * zw..t * cap * zw + batch * zw];
+                for w in 0..batch {
+                    let row = &mut z[w * zw..(w + 1) * zw];
+                    row[..ni].copy_from_slice(&x[(w * ns + t) * ni..(w * ns + t + 1) * ni]);
+                    if t > 0 {
+                        for p in 0..np {
+                            let (u0, hp) = layout.units(p);
+                            row[ni + u0..ni + u0 + hp]
+                                .copy_from_slice(&prev[p * hb + w * hp..p * hb + (w + 1) * hp]);
                         }
                     }
-                    let off = layout.block_offset(q);
-                    let wq = &params[off..off + zw * g4q];
-                    let bias = &params[off + zw * g4q..off + (zw + 1) * g4q];
-                    let gates = &mut part.gates[t * cap * g4q..t * cap * g4q + batch * g4q];
-                    // A_t[:, U_q] = Z_t · Wt_q; at t = 0 only the input rows (h_{−1} = 0).
-                    let (za, wa) = if t == 0 {
-                        (
-                            View::with_stride(&*z, batch, ni, zw),
-                            View::new(&wq[..ni * g4q], ni, g4q),
-                        )
-                    } else {
-                        (View::new(&*z, batch, zw), View::new(wq, zw, g4q))
-                    };
-                    gemm(
-                        T::ONE,
-                        za,
-                        wa,
-                        T::ZERO,
-                        ViewMut::new(gates, batch, g4q),
-                        Par::Seq,
-                    );
-                    for w in 0..batch {
-                        let row = &mut gates[w * g4q..(w + 1) * g4q];
-                        for (a, &bv) in row.iter_mut().zip(bias) {
-                            *a += bv;
-                        }
-                        sigmoid_inplace(&mut row[..2 * hq]);
-                        tanh_inplace(&mut row[2 * hq..3 * hq]);
-                        sigmoid_inplace(&mut row[3 * hq..]);
-                        let (ifg, og) = row.split_at(3 * hq);
-                        let (ig, rest) = ifg.split_at(hq);
-                        let (fg, gg) = rest.split_at(hq);
-                        let c_off = t * cap * hq + w * hq;
-                        for j in 0..hq {
-                            let cp = if t == 0 {
-                                T::ZERO
-                            } else {
-                                part.c[c_off - cap * hq + j]
-                            };
-                            part.c[c_off + j] = flush(fg[j] * cp + ig[j] * gg[j]);
-                        }
-                        let hdst = &mut h_out[w * hq..(w + 1) * hq];
-                        hdst.copy_from_slice(&part.c[c_off..c_off + hq]);
-                        tanh_inplace(hdst);
-                        part.tc[c_off..c_off + hq].copy_from_slice(hdst);
-                        for (hv, &ov) in hdst.iter_mut().zip(og) {
-                            *hv *= ov;
-                        }
+                }
+                let off = layout.block_offset(q);
+                let wq = &params[off..off + zw * g4q];
+                let bias = &params[off + zw * g4q..off + (zw + 1) * g4q];
+                let gates = &mut part.gates[t * cap * g4q..t * cap * g4q + batch * g4q];
+                // A_t[:, U_q] = Z_t · Wt_q; at t = 0 only the input rows (h_{−1} = 0).
+                let (za, wa) = if t == 0 {
+                    (
+                        View::with_stride(&*z, batch, ni, zw),
+                        View::new(&wq[..ni * g4q], ni, g4q),
+                    )
+                } else {
+                    (View::new(&*z, batch, zw), View::new(wq, zw, g4q))
+                };
+                gemm(
+                    T::ONE,
+                    za,
+                    wa,
+                    T::ZERO,
+                    ViewMut::new(gates, batch, g4q),
+                    Par::Seq,
+                );
+                for w in 0..batch {
+                    let row = &mut gates[w * g4q..(w + 1) * g4q];
+                    for (a, &bv) in row.iter_mut().zip(bias) {
+                        *a += bv;
                     }
-                });
+                    sigmoid_inplace(&mut row[..2 * hq]);
+                    tanh_inplace(&mut row[2 * hq..3 * hq]);
+                    sigmoid_inplace(&mut row[3 * hq..]);
+                    let (ifg, og) = row.split_at(3 * hq);
+                    let (ig, rest) = ifg.split_at(hq);
+                    let (fg, gg) = rest.split_at(hq);
+                    let c_off = t * cap * hq + w * hq;
+                    for j in 0..hq {
+                        let cp = if t == 0 {
+                            T::ZERO
+                        } else {
+                            part.c[c_off - cap * hq + j]
+                        };
+                        part.c[c_off + j] = flush(fg[j] * cp + ig[j] * gg[j]);
+                    }
+                    let hdst = &mut h_out[w * hq..(w + 1) * hq];
+                    hdst.copy_from_slice(&part.c[c_off..c_off + hq]);
+                    tanh_inplace(hdst);
+                    part.tc[c_off..c_off + hq].copy_from_slice(hdst);
+                    for (hv, &ov) in hdst.iter_mut().zip(og) {
+                        *hv *= ov;
+                    }
+                }
+            });
         }
         // h_{S−1} into the standard layout, then the head: out = h_{S−1} · Vt + c.
         let last = ((ns - 1) % 2) * np * hb;
@@ -405,12 +418,16 @@ impl<T: Float> SplitPass<T> {
         let isa = pcm_num::isa();
         for t in (0..ns).rev() {
             let (cur, prev) = step_buffers(&mut self.partial, t);
-            self.parts
-                .par_iter_mut()
-                .zip(cur.par_chunks_mut(pb))
-                .zip(blocks.par_iter_mut())
-                .enumerate()
-                .for_each(|(q, ((part, partial_out), g_block))| {
+            let mut items: Vec<(&mut Part<T>, &mut [T], &mut [T])> = self
+                .parts
+                .iter_mut()
+                .zip(cur.chunks_mut(pb))
+                .zip(blocks.iter_mut())
+                .map(|((p, c), b)| (p, c, &mut **b))
+                .collect();
+            self.team
+                .for_each_mut(&mut items, |q, (part, partial_out, g_block)| {
+                    let (part, partial_out) = (&mut **part, &mut **partial_out);
                     let (u0, hq) = (part.u0, part.hq);
                     let g4q = 4 * hq;
                     let off = layout.block_offset(q);

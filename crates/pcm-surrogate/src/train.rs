@@ -243,9 +243,9 @@ pub struct TrainOutcome {
     pub stopped_early: bool,
 }
 
-/// Parameters per part of the element-wise passes over the gradient that run in parallel
-/// (clipping, Adam, the finiteness check after a non-finite norm): 64 KiB of f32, about ten parts
-/// for the default surrogate.
+/// Parameters per part of the element-wise passes over the gradient that run on rayon's pool
+/// (clipping, the finiteness check after a non-finite norm): 64 KiB of f32, about ten parts for
+/// the default surrogate. Adam runs on the split pass's team instead, one range per part.
 pub(crate) const PART: usize = 16_384;
 
 /// Fewest hidden units per part of the split training pass: smaller parts lose more to the
@@ -402,7 +402,7 @@ pub fn train(
                     lr,
                 });
             }
-            opt.step_par(&mut params, &grad, PART)
+            opt.step_team(pass.team(), &mut params, &grad)
                 .expect("optimiser and parameters have the same length");
             loss_sum += loss;
             sse_sum += sse;
