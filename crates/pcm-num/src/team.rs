@@ -5,7 +5,8 @@
 //! outside it, costs ≈ 24 µs on the 2-vCPU VM of BENCHMARKS.md (the caller injects the job,
 //! wakes a sleeping worker and sleeps on a latch itself): ≈ 8 % of the batch. A [`Team`] keeps
 //! its helper threads spinning between regions, and the caller runs part 0 itself, so entering
-//! a region is a store and leaving it a load. A helper that sees no region for
+//! a region is a store and leaving it a load. A waiting member yields its CPU after 20 µs (so
+//! more members than cores still make progress), and a helper that sees no region for
 //! [`SPIN_BEFORE_PARK`] parks, so an idle team costs nothing (validation, the next epoch).
 //!
 //! Which thread runs which index is fixed: index q of a region runs on member q mod n (the
@@ -18,8 +19,43 @@ use std::sync::{Arc, Mutex};
 use std::thread::{self, JoinHandle, Thread};
 use std::time::{Duration, Instant};
 
-/// How long a helper spins for the next region before it parks.
+/// How long a helper waits for the next region before it parks.
 pub const SPIN_BEFORE_PARK: Duration = Duration::from_micros(300);
+
+/// How long a waiting member only spins; after that it also yields its CPU at every check, so
+/// that on an oversubscribed machine the member it waits for gets to run.
+const SPIN_BEFORE_YIELD: Duration = Duration::from_micros(20);
+
+/// Busy-waiting with a back-off: `pause` at first, then `pause` and `sched_yield`.
+struct Backoff {
+    start: Instant,
+    spins: u32,
+}
+
+impl Backoff {
+    fn new() -> Self {
+        Self {
+            start: Instant::now(),
+            spins: 0,
+        }
+    }
+
+    /// One step of waiting; every 64th step also reads the clock and returns the time waited.
+    fn snooze(&mut self) -> Option<Duration> {
+        self.spins = self.spins.wrapping_add(1);
+        if !self.spins.is_multiple_of(64) {
+            std::hint::spin_loop();
+            return None;
+        }
+        let waited = self.start.elapsed();
+        if waited >= SPIN_BEFORE_YIELD {
+            thread::yield_now();
+        } else {
+            std::hint::spin_loop();
+        }
+        Some(waited)
+    }
+}
 
 /// The region being run: the caller's closure with its lifetime erased (see [`Team::run`]).
 #[derive(Clone, Copy)]
@@ -129,14 +165,9 @@ impl Team {
         }
         let mine = catch_unwind(AssertUnwindSafe(|| f(0)));
         let want = self.helpers.len();
-        let mut spins = 0u32;
+        let mut wait = Backoff::new();
         while s.done.load(Ordering::Acquire) < want {
-            spins = spins.wrapping_add(1);
-            if spins.is_multiple_of(1024) {
-                thread::yield_now();
-            } else {
-                std::hint::spin_loop();
-            }
+            wait.snooze();
         }
         *lock(&s.job) = None;
         if let Err(p) = mine {
@@ -199,16 +230,13 @@ fn helper(s: &Shared, member: usize) {
     let parked = &s.parked[member - 1];
     let mut seen = 0u64;
     loop {
-        let start = Instant::now();
-        let mut spins = 0u32;
+        let mut wait = Backoff::new();
         let epoch = loop {
             let e = s.epoch.load(Ordering::Acquire);
             if e != seen {
                 break e;
             }
-            spins = spins.wrapping_add(1);
-            if !spins.is_multiple_of(64) || start.elapsed() < SPIN_BEFORE_PARK {
-                std::hint::spin_loop();
+            if wait.snooze().is_none_or(|w| w < SPIN_BEFORE_PARK) {
                 continue;
             }
             // Park; the caller clears `parked` and unparks when it publishes a region. The
@@ -219,6 +247,7 @@ fn helper(s: &Shared, member: usize) {
                 thread::park_timeout(Duration::from_millis(50));
             }
             parked.store(false, Ordering::SeqCst);
+            wait = Backoff::new();
         };
         seen = epoch;
         if s.stop.load(Ordering::SeqCst) {
