@@ -316,8 +316,15 @@ mod tests {
         team.run(|_| {
             count.fetch_add(1, Ordering::Relaxed);
         });
-        // Long enough for the helper to park.
-        thread::sleep(SPIN_BEFORE_PARK * 4);
+        // The idle helper parks (after SPIN_BEFORE_PARK), and the next region wakes it.
+        let t = Instant::now();
+        while !team.shared.parked[0].load(Ordering::SeqCst) {
+            assert!(
+                t.elapsed() < Duration::from_secs(10),
+                "the idle helper never parked"
+            );
+            thread::sleep(SPIN_BEFORE_PARK);
+        }
         team.run(|_| {
             count.fetch_add(1, Ordering::Relaxed);
         });
