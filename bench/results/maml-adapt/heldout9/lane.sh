@@ -1,0 +1,13 @@
+#!/bin/bash
+# usage: lane.sh LANE "S1 S2" 'TOML' — the candidate (MAML + random), then the default (MAML only), same seeds
+cd /work/exp/it12/fresh
+lane=$1; seeds=$2; toml=$3
+rm -rf d$lane; mkdir -p d$lane; cp /work/exp/acc6/meta/policy.json /work/exp/acc6/meta/policy.safetensors d$lane/
+H=/work/target-avx2/release/examples/maml_heldout
+for s in $seeds; do
+  $H dir=d$lane dynamics=/work/exp/acc6/surrogate iterations=100 updates=100 tasks=20 random=1 paper=0 heldout_seed=$s adapt="$toml" > heldout-cand-$s.log 2>&1
+done
+for s in $seeds; do
+  $H dir=d$lane dynamics=/work/exp/acc6/surrogate iterations=100 updates=100 tasks=20 random=0 paper=0 heldout_seed=$s > heldout-default-$s.log 2>&1
+done
+echo done > lane$lane.done
