@@ -8,7 +8,9 @@
 #
 # SEEDS="S1 S2 …" draws the held-out targets from other seeds (default: the four of rounds 1
 # and 2, 131301–131304); REUSE=1 skips the pipeline when OUT_DIR already holds its surrogate
-# and checkpoint (a second set of seeds on the same pipeline).
+# and checkpoint (a second set of seeds on the same pipeline). ADAPT='TOML' adapts with those
+# settings (maml_heldout's adapt=, e.g. a candidate on a fresh set); RANDOM_INIT=0 adapts from
+# the meta-policy only (the default adaptation paired with a candidate on the same targets).
 #
 # Needs `cargo build --release --bin pcm` and
 # `cargo build --release -p pcm-maml --example maml_heldout` (in $CARGO_TARGET_DIR if set).
@@ -43,7 +45,8 @@ iters=$(python3 -c "import json;print(json.load(open('meta/policy.json'))['itera
 logs=()
 for seed in $seeds; do
   "$heldout" dir=meta dynamics=surrogate iterations="$iters" updates="$updates" tasks=20 \
-    random=1 paper=0 heldout_seed=$seed > "heldout-$seed.log" 2>&1
+    random="${RANDOM_INIT:-1}" paper=0 heldout_seed=$seed ${ADAPT:+adapt="$ADAPT"} \
+    > "heldout-$seed.log" 2>&1
   logs+=("heldout-$seed.log")
 done
 python3 "$root/bench/maml_heldout_pool.py" "${logs[@]}" | tee "pooled-${seeds// /-}.txt"
