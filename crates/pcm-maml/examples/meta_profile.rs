@@ -1,8 +1,9 @@
-//! Where the time of one meta-iteration at `MamlConfig::default()` goes (issue "Performance
-//! near the machine's limit", bench/results/perf.md).
+//! Where the time of one meta-iteration at `MamlConfig::default()` (or the `train` fields
+//! over it) goes (issue "Performance near the machine's limit", bench/results/perf.md).
 //!
 //! ```text
 //! cargo run --release -p pcm-maml --example meta_profile -- [dynamics=twin|SURROGATE_DIR] [iterations=4] [split=1] [reps=3] [fvp_only=0]
+//!     [train='TOML of MamlConfig fields']
 //! ```
 //!
 //! First `iterations` whole meta-iterations through [`Trainer::iterate`] (the first one is
@@ -92,10 +93,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let split = get("split", "1") == "1";
     let backend = DynamicsSource::open(&get("dynamics", "twin"), TwinConfig::default())?;
     let make = |n: usize| -> Result<_, MamlError> { Ok(backend.batch(n)?) };
-    let cfg = MamlConfig {
-        iterations: usize::MAX,
-        ..MamlConfig::default()
-    };
+    let mut cfg: MamlConfig = toml::from_str(&get("train", ""))?;
+    cfg.iterations = usize::MAX;
     let mut tr = Trainer::new(cfg.clone(), backend.workspace().clone(), make)?;
     println!(
         "dynamics: {}; threads {}; load {}",
