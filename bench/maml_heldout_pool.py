@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import re
+import signal
 import statistics
 import sys
 
@@ -59,4 +60,6 @@ def main(paths: list[str]) -> None:
 
 
 if __name__ == "__main__":
+    # Output piped into `head` closes early: exit quietly as other command-line tools do.
+    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     main(sys.argv[1:])
