@@ -14,8 +14,9 @@ if [ -e "$dir" ] && [ ! -e "$dir/.ci_steps" ]; then
 fi
 rm -rf "$dir" && git clone -q "$repo" "$dir" && touch "$dir/.ci_steps" && cd "$dir" &&
   git checkout -q "$rev" || exit 1
-t0=$(date +%s)
-CI=true bash .ci/run 2>&1 | while IFS= read -r line; do echo "$(($(date +%s) - t0)) $line"; done
+# bash's SECONDS counts from this reset, in the reading loop too (no `date` per line).
+SECONDS=0
+CI=true bash .ci/run 2>&1 | while IFS= read -r line; do echo "$SECONDS $line"; done
 status=${PIPESTATUS[0]}
-echo "$(($(date +%s) - t0)) exit status $status"
+echo "$SECONDS exit status $status"
 exit "$status"
