@@ -146,7 +146,24 @@ impl<T: Float> Adam<T> {
         params: &mut [T],
         grads: &[T],
     ) -> Result<(), NumError> {
-        let k = self.begin(params, grads)?;
+        self.step_team_scaled(team, params, grads, T::ONE)
+    }
+
+    /// [`Adam::step_team`] on the gradient s·g: bit for bit [`crate::scale`]`(s, g)` followed
+    /// by [`Adam::step_team`], without the pass over g that the scaling would take (gradient
+    /// clipping by norm folded into the step). With s = 1 it is [`Adam::step_team`].
+    ///
+    /// # Errors
+    /// [`NumError::Length`] as [`Adam::step`]; nothing is changed.
+    pub fn step_team_scaled(
+        &mut self,
+        team: &mut crate::Team,
+        params: &mut [T],
+        grads: &[T],
+        scale: T,
+    ) -> Result<(), NumError> {
+        let mut k = self.begin(params, grads)?;
+        k.gs = scale;
         let isa = crate::isa();
         let members = team.threads();
         let n = params.len();
@@ -195,6 +212,7 @@ impl<T: Float> Adam<T> {
             ob2: T::from_f64(1.0 - b2),
             lr_t: T::from_f64(self.cfg.lr * c2 / (1.0 - b1.powf(t))),
             eps_t: T::from_f64(self.cfg.eps * c2),
+            gs: T::ONE,
         })
     }
 }
@@ -215,7 +233,8 @@ fn apply<T: Float>(
     );
 }
 
-/// The per-step constants of [`Adam::step`]: β₁, β₂, 1 − β₁, 1 − β₂, α_t and ε_t.
+/// The per-step constants of [`Adam::step`]: β₁, β₂, 1 − β₁, 1 − β₂, α_t, ε_t and the
+/// gradient's scale s (1 but in [`Adam::step_team_scaled`]; g·1 = g exactly).
 struct StepConsts<T> {
     b1: T,
     b2: T,
@@ -223,14 +242,16 @@ struct StepConsts<T> {
     ob2: T,
     lr_t: T,
     eps_t: T,
+    gs: T,
 }
 
-/// m ← β₁m + (1 − β₁)g, v ← β₂v + (1 − β₂)g², θ ← θ − α_t m/(√v + ε_t), element by element.
-/// Rust never fuses a product and a sum into one FMA, and √ and ÷ are correctly rounded, so
-/// every instruction set gives the same bits.
+/// g ← s·g, m ← β₁m + (1 − β₁)g, v ← β₂v + (1 − β₂)g², θ ← θ − α_t m/(√v + ε_t), element by
+/// element. Rust never fuses a product and a sum into one FMA, and √ and ÷ are correctly
+/// rounded, so every instruction set gives the same bits.
 #[inline(always)]
 fn step_loop<T: Float>(params: &mut [T], grads: &[T], m: &mut [T], v: &mut [T], k: &StepConsts<T>) {
     for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(m).zip(v) {
+        let g = g * k.gs;
         *m = k.b1 * *m + k.ob1 * g;
         *v = k.b2 * *v + k.ob2 * g * g;
         *p -= k.lr_t * *m / (v.sqrt() + k.eps_t);
@@ -391,6 +412,40 @@ mod tests {
             .step_team(&mut crate::Team::new(2), &mut p, &[1.0])
             .is_err());
         assert_eq!((p, opt.steps()), ([1.0, 2.0], 0));
+    }
+
+    #[test]
+    fn a_scaled_team_step_is_the_scaled_gradient_then_the_step() {
+        let g: Vec<f32> = varied_grads().iter().map(|&x| x as f32).collect();
+        let n = g.len();
+        for s in [1.0f32, 0.37, 1e-3] {
+            let (mut want, mut got) = (vec![0.25f32; n], vec![0.25f32; n]);
+            let mut a = Adam::<f32>::new(AdamConfig::default(), n);
+            let mut b = Adam::<f32>::new(AdamConfig::default(), n);
+            let mut team = crate::Team::new(2);
+            for t in 0..4 {
+                let mut gt: Vec<f32> = g.iter().map(|&x| x * (1.0 + t as f32)).collect();
+                b.step_team_scaled(&mut team, &mut got, &gt, s).unwrap();
+                crate::scale(s, &mut gt);
+                a.step(&mut want, &gt).unwrap();
+            }
+            assert!(
+                want.iter()
+                    .zip(&got)
+                    .all(|(x, y)| x.to_bits() == y.to_bits()),
+                "s = {s}: the folded scale changed a parameter's bits"
+            );
+            if s != 1.0 {
+                let mut c = vec![0.25f32; n];
+                let mut o = Adam::<f32>::new(AdamConfig::default(), n);
+                o.step(&mut c, &g).unwrap();
+                let mut d = vec![0.25f32; n];
+                Adam::<f32>::new(AdamConfig::default(), n)
+                    .step_team_scaled(&mut team, &mut d, &g, s)
+                    .unwrap();
+                assert!(c != d, "s = {s} must change the step");
+            }
+        }
     }
 
     #[test]

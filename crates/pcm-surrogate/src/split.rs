@@ -40,7 +40,7 @@
 //! is; [`SplitLayout::pack`] and [`SplitLayout::unpack`] convert.
 
 use crate::lstm::{Lstm, LstmShape, FLUSH};
-use pcm_num::{gemm, sigmoid_inplace, tanh_inplace, Float, Par, Team, View, ViewMut};
+use pcm_num::{gemm, sigmoid_inplace, sum_sq, tanh_inplace, Float, Par, Team, View, ViewMut};
 
 /// v, or 0 when |v| < [`FLUSH`] (see there).
 #[inline(always)]
@@ -186,6 +186,8 @@ struct Part<T> {
     /// dh_t and dc_t⁺ of its units: cap × |U_q|.
     dh: Vec<T>,
     dc: Vec<T>,
+    /// Σg² over this part's gradient block [dWt_q | db_q], from the last backward pass.
+    sq: T,
 }
 
 /// Buffers and the split of one training pass over up to `capacity` windows.
@@ -203,6 +205,8 @@ pub struct SplitPass<T> {
     partial: Vec<T>,
     /// h_{S−1} of the whole batch, standard layout: cap × H.
     h_last: Vec<T>,
+    /// Σg² over the head's gradient [dVt, dc], from the last backward pass.
+    head_sq: T,
     /// One thread per part: part q runs on member q, and the team's members spin between
     /// the steps' meetings (2 × S per batch) instead of waking from sleep.
     team: Team,
@@ -227,6 +231,7 @@ impl<T: Float> SplitPass<T> {
                     da: zero(ns * capacity * 4 * hq),
                     dh: zero(capacity * hq),
                     dc: zero(capacity * hq),
+                    sq: T::ZERO,
                 }
             })
             .collect();
@@ -239,6 +244,7 @@ impl<T: Float> SplitPass<T> {
             h: zero(2 * np * h_block),
             partial: zero(2 * np * capacity * nh),
             h_last: zero(capacity * nh),
+            head_sq: T::ZERO,
             team: Team::new(parts.len()),
             parts,
             layout,
@@ -248,6 +254,16 @@ impl<T: Float> SplitPass<T> {
     /// The split.
     pub fn layout(&self) -> &SplitLayout {
         &self.layout
+    }
+
+    /// Σg² of the gradient the last [`SplitPass::backward`] wrote, for clipping by norm: the
+    /// head's f32 sum and every part's (each taken by the member that just wrote its block,
+    /// while it is in that core's cache), added in f64 in part order. Not finite when an
+    /// entry is not, or when an f32 sum overflowed.
+    pub fn grad_sum_sq(&self) -> f64 {
+        self.parts
+            .iter()
+            .fold(self.head_sq.to_f64(), |s, p| s + p.sq.to_f64())
     }
 
     /// The team that runs the parts (one member per part), for the other passes of a batch.
@@ -404,6 +420,7 @@ impl<T: Float> SplitPass<T> {
                 *gc += d;
             }
         }
+        self.head_sq = sum_sq(g_vt) + sum_sq(g_c);
         // Each part's gradient block [dWt_q | db_q].
         let mut blocks: Vec<&mut [T]> = Vec::with_capacity(self.parts.len());
         let mut rest = g_lstm;
@@ -504,6 +521,7 @@ impl<T: Float> SplitPass<T> {
                             }
                         }
                     }
+                    part.sq = sum_sq(&g_block[..]);
                 });
         }
     }
@@ -665,6 +683,13 @@ mod tests {
                     "H {hidden} P {parts} batch {batch}/{cap}: grad[{k}] {a} vs {b}"
                 );
             }
+            // The clipping norm the parts sum is that of the gradient they wrote.
+            let sq: f64 = grad_ref.iter().map(|g| g * g).sum();
+            assert!(
+                (pass.grad_sum_sq() - sq).abs() <= 1e-12 * sq,
+                "H {hidden} P {parts}: Σg² {} vs {sq}",
+                pass.grad_sum_sq()
+            );
         }
     }
 }

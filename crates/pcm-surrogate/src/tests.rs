@@ -198,37 +198,39 @@ fn divergent_learning_rate_stops_with_a_clear_error() {
 
 #[test]
 fn gradient_clipping_checks_finiteness_and_survives_an_overflowing_norm() {
-    use crate::train::clip_gradient;
-    // Below the limit: unchanged; above: scaled to the limit.
-    let mut g = vec![0.3f32, -0.4];
-    assert!(clip_gradient(&mut g, 1.0));
-    assert_eq!(g, [0.3, -0.4]);
-    let mut g = vec![3.0f32, -4.0];
-    assert!(clip_gradient(&mut g, 1.0));
-    assert!(
-        (g[0] - 0.6).abs() < 1e-7 && (g[1] + 0.8).abs() < 1e-7,
-        "{g:?}"
-    );
+    use crate::train::clip_scale;
+    let sq = |g: &[f32]| pcm_num::sum_sq(g) as f64;
+    // Below the limit: s = 1; above: s takes the norm to the limit.
+    let g = [0.3f32, -0.4];
+    assert_eq!(clip_scale(sq(&g), &g, 1.0), Some(1.0));
+    let g = [3.0f32, -4.0];
+    let s = clip_scale(sq(&g), &g, 1.0).unwrap();
+    assert!((s - 0.2).abs() < 1e-7, "{s}");
     // Finite entries whose f32 Σg² overflows (40 000 · 10⁴⁰): the norm 2·10²² is taken in f64,
     // so the gradient is scaled to the limit, not to zero, and is not an error.
-    let mut g = vec![1e20f32; 40_000];
-    assert!(clip_gradient(&mut g, 1.0));
-    let norm: f64 = g.iter().map(|&v| v as f64 * v as f64).sum::<f64>().sqrt();
+    let g = vec![1e20f32; 40_000];
+    assert!(!sq(&g).is_finite());
+    let s = clip_scale(sq(&g), &g, 1.0).unwrap() as f64;
+    let norm: f64 = g
+        .iter()
+        .map(|&v| s * v as f64 * s * v as f64)
+        .sum::<f64>()
+        .sqrt();
     assert!((norm - 1.0).abs() < 1e-5, "norm after clipping {norm}");
-    let mut g = vec![1e20f32; 40_000];
-    assert!(
-        clip_gradient(&mut g, 0.0),
+    assert_eq!(
+        clip_scale(sq(&g), &g, 0.0),
+        Some(1.0),
         "no clipping: overflow alone is no error"
     );
-    assert_eq!(g[7], 1e20);
     // A NaN or an infinity anywhere (here in the last of several parts) is, with or without
     // clipping.
     for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
         for max_norm in [0.0, 1.0] {
             let mut g = vec![0.1f32; 40_000];
             g[39_999] = bad;
-            assert!(
-                !clip_gradient(&mut g, max_norm),
+            assert_eq!(
+                clip_scale(sq(&g), &g, max_norm),
+                None,
                 "{bad} with max_norm {max_norm}"
             );
         }

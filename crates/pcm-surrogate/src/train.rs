@@ -10,7 +10,7 @@ use super::model::SurrogateModel;
 use super::split::{SplitLayout, SplitPass};
 use super::SurrogateError;
 use pcm_data::Dataset;
-use pcm_num::{all_finite, scale, sum_sq, Adam, AdamConfig, StepDecay};
+use pcm_num::{all_finite, Adam, AdamConfig, StepDecay};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rayon::prelude::*;
@@ -243,39 +243,38 @@ pub struct TrainOutcome {
     pub stopped_early: bool,
 }
 
-/// Parameters per part of the element-wise passes over the gradient that run on rayon's pool
-/// (clipping, the finiteness check after a non-finite norm): 64 KiB of f32, about ten parts for
-/// the default surrogate. Adam runs on the split pass's team instead, one range per part.
+/// Parameters per part of the finiteness check after a non-finite norm, on rayon's pool: 64 KiB
+/// of f32, about ten parts for the default surrogate. Adam runs on the split pass's team, one
+/// range per part.
 pub(crate) const PART: usize = 16_384;
 
 /// Fewest hidden units per part of the split training pass: smaller parts lose more to the
 /// threads' meeting once per step than they gain.
 const MIN_UNITS_PER_PART: usize = 32;
 
-/// Checks that every entry of `grad` is finite (false if not) and clips it to the Euclidean norm
-/// `max_norm` (0 = no clipping): g ← g · max_norm/‖g‖ when ‖g‖ > max_norm.
+/// The factor s of gradient clipping by norm, g ← s·g with s = min(1, max_norm/‖g‖)
+/// (`max_norm` 0: no clipping, s = 1), from Σg² = `sq`; `None` when an entry of `grad` is not
+/// finite. Adam applies s as it steps ([`pcm_num::Adam::step_team_scaled`]).
 ///
-/// One pass gives both: Σg² is finite only if every gᵢ is (an infinity or a NaN carries through
-/// a sum of squares). A non-finite f32 Σg² is either such a gᵢ or an overflow; then the entries
-/// are checked, and an overflowed norm is summed again in f64.
-pub(crate) fn clip_gradient(grad: &mut [f32], max_norm: f64) -> bool {
-    let sq = sum_sq(grad);
+/// `sq` ([`SplitPass::grad_sum_sq`]) is finite only if every gᵢ is (an infinity or a NaN carries
+/// through a sum of squares). A non-finite `sq` is either such a gᵢ or an f32 sum that
+/// overflowed; then the entries are checked, and the norm is summed again in f64.
+pub(crate) fn clip_scale(sq: f64, grad: &[f32], max_norm: f64) -> Option<f32> {
     if !sq.is_finite() && !grad.par_chunks(PART).all(all_finite) {
-        return false;
+        return None;
     }
     if max_norm > 0.0 {
         let sq = if sq.is_finite() {
-            sq as f64
+            sq
         } else {
             grad.iter().map(|&g| g as f64 * g as f64).sum()
         };
         let norm = sq.sqrt();
         if norm > max_norm {
-            let s = (max_norm / norm) as f32;
-            grad.par_chunks_mut(PART).for_each(|g| scale(s, g));
+            return Some((max_norm / norm) as f32);
         }
     }
-    true
+    Some(1.0)
 }
 
 /// Mean control period of a dataset (s); 0.1 if it cannot be told.
@@ -394,15 +393,15 @@ pub fn train(
                 out[k] = s * (out[k] - y_target[k]);
             }
             pass.backward(&params, &out[..n * 3], &mut grad);
-            if !clip_gradient(&mut grad, cfg.max_grad_norm) {
+            let Some(clip) = clip_scale(pass.grad_sum_sq(), &grad, cfg.max_grad_norm) else {
                 return Err(SurrogateError::NonFiniteLoss {
                     what: "gradient",
                     epoch: epoch + 1,
                     batch: bi,
                     lr,
                 });
-            }
-            opt.step_team(pass.team(), &mut params, &grad)
+            };
+            opt.step_team_scaled(pass.team(), &mut params, &grad, clip)
                 .expect("optimiser and parameters have the same length");
             loss_sum += loss;
             sse_sum += sse;
