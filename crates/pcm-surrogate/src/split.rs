@@ -89,6 +89,54 @@ fn gate_grads<T: Float>(
     }
 }
 
+/// One window's gates and cell at one step of [`SplitPass::forward`]: adds the bias to the
+/// pre-activations `a = [i f g o]` (4H), activates them in place (σ, σ, tanh, σ), and writes
+/// c_t = f ⊙ c_{t−1} + i ⊙ g (flushed; c_{−1} = 0 when `c_prev` is `None`), tanh c_t into `tc`
+/// and h_t = o ⊙ tanh c_t into `h`. All slices are one window's and cut to length, so the loops
+/// run without bounds checks and vectorise under [`pcm_num::dispatch`] (the same operations in
+/// the same order on every instruction set).
+#[inline(always)]
+fn gates_and_cell<T: Float>(
+    a: &mut [T],
+    bias: &[T],
+    c_prev: Option<&[T]>,
+    c: &mut [T],
+    tc: &mut [T],
+    h: &mut [T],
+) {
+    let nh = c.len();
+    let (a, bias) = (&mut a[..4 * nh], &bias[..4 * nh]);
+    for (v, &b) in a.iter_mut().zip(bias) {
+        *v += b;
+    }
+    sigmoid_inplace(&mut a[..2 * nh]);
+    tanh_inplace(&mut a[2 * nh..3 * nh]);
+    sigmoid_inplace(&mut a[3 * nh..]);
+    let (ig, rest) = a.split_at(nh);
+    let (fg, rest) = rest.split_at(nh);
+    let (gg, og) = rest.split_at(nh);
+    let (tc, h) = (&mut tc[..nh], &mut h[..nh]);
+    match c_prev {
+        Some(cp) => {
+            let cp = &cp[..nh];
+            for j in 0..nh {
+                c[j] = flush(fg[j] * cp[j] + ig[j] * gg[j]);
+            }
+        }
+        None => {
+            for j in 0..nh {
+                c[j] = flush(fg[j] * T::ZERO + ig[j] * gg[j]);
+            }
+        }
+    }
+    h.copy_from_slice(c);
+    tanh_inplace(h);
+    tc.copy_from_slice(h);
+    for (hv, &ov) in h.iter_mut().zip(og) {
+        *hv *= ov;
+    }
+}
+
 /// How the hidden units are split into parts, and the flat split layout of the parameters.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SplitLayout {
@@ -289,6 +337,7 @@ impl<T: Float> SplitPass<T> {
         let layout = &self.layout;
         let hb = self.h_block;
         let np = self.parts.len();
+        let isa = pcm_num::isa();
         for t in 0..ns {
             let (cur, prev) = step_buffers(&mut self.h, t);
             let mut items: Vec<(&mut Part<T>, &mut [T])> =
@@ -331,34 +380,27 @@ impl<T: Float> SplitPass<T> {
                     ViewMut::new(gates, batch, g4q),
                     Par::Seq,
                 );
-                for w in 0..batch {
-                    let row = &mut gates[w * g4q..(w + 1) * g4q];
-                    for (a, &bv) in row.iter_mut().zip(bias) {
-                        *a += bv;
-                    }
-                    sigmoid_inplace(&mut row[..2 * hq]);
-                    tanh_inplace(&mut row[2 * hq..3 * hq]);
-                    sigmoid_inplace(&mut row[3 * hq..]);
-                    let (ifg, og) = row.split_at(3 * hq);
-                    let (ig, rest) = ifg.split_at(hq);
-                    let (fg, gg) = rest.split_at(hq);
-                    let c_off = t * cap * hq + w * hq;
-                    for j in 0..hq {
-                        let cp = if t == 0 {
-                            T::ZERO
-                        } else {
-                            part.c[c_off - cap * hq + j]
-                        };
-                        part.c[c_off + j] = flush(fg[j] * cp + ig[j] * gg[j]);
-                    }
-                    let hdst = &mut h_out[w * hq..(w + 1) * hq];
-                    hdst.copy_from_slice(&part.c[c_off..c_off + hq]);
-                    tanh_inplace(hdst);
-                    part.tc[c_off..c_off + hq].copy_from_slice(hdst);
-                    for (hv, &ov) in hdst.iter_mut().zip(og) {
-                        *hv *= ov;
-                    }
-                }
+                // The cell's element-wise loops, compiled for the widest instruction set.
+                let (c_before, c_now) = part.c.split_at_mut(t * cap * hq);
+                let c_prev = (t > 0).then(|| &c_before[(t - 1) * cap * hq..]);
+                let tc = &mut part.tc[t * cap * hq..];
+                pcm_num::dispatch(
+                    isa,
+                    #[inline(always)]
+                    || {
+                        for w in 0..batch {
+                            let win = w * hq..(w + 1) * hq;
+                            gates_and_cell(
+                                &mut gates[w * g4q..(w + 1) * g4q],
+                                bias,
+                                c_prev.map(|c| &c[win.clone()]),
+                                &mut c_now[win.clone()],
+                                &mut tc[win.clone()],
+                                &mut h_out[win],
+                            );
+                        }
+                    },
+                );
             });
         }
         // h_{S−1} into the standard layout, then the head: out = h_{S−1} · Vt + c.
@@ -650,6 +692,52 @@ mod tests {
             let mut back = vec![0.0; split.len()];
             layout.unpack(&split, &mut back);
             assert_eq!(back, l.params, "parts {parts}");
+        }
+    }
+
+    #[test]
+    fn f32_split_passes_give_the_same_bits_on_every_kernel_path() {
+        use pcm_num::{with_kernel_path, KernelPath};
+        use rand::Rng;
+        // 37 units: parts and windows whose lengths leave remainders for every lane width.
+        let shape = LstmShape {
+            input: 5,
+            hidden: 37,
+            output: 3,
+            steps: 4,
+        };
+        let batch = 6;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let l = Lstm::<f32>::init(shape, &mut rng);
+        let x: Vec<f32> = (0..batch * 4 * 5)
+            .map(|_| rng.gen_range(-2.0..2.0))
+            .collect();
+        let dy: Vec<f32> = (0..batch * 3).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        for parts in [1, 2] {
+            let layout = SplitLayout::new(shape, parts);
+            let params = l.to_split(&layout);
+            let run = |path| {
+                with_kernel_path(path, || {
+                    let mut pass = SplitPass::<f32>::new(layout.clone(), batch);
+                    let mut out = vec![0.0f32; batch * 3];
+                    let mut grad = vec![0.0f32; params.len()];
+                    pass.forward(&params, &x, batch, &mut out);
+                    pass.backward(&params, &dy, &mut grad);
+                    let bits = |v: &[f32]| v.iter().map(|a| a.to_bits()).collect::<Vec<_>>();
+                    (bits(&out), bits(&grad), pass.grad_sum_sq().to_bits())
+                })
+            };
+            let wide = run(KernelPath::Auto);
+            assert!(
+                wide.1.iter().any(|&b| b != 0),
+                "a zero gradient proves nothing"
+            );
+            for path in [KernelPath::Avx2, KernelPath::Fallback] {
+                assert!(
+                    run(path) == wide,
+                    "P {parts}: {path:?} changed the bits of the training passes"
+                );
+            }
         }
     }
 
