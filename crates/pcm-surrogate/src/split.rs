@@ -124,6 +124,7 @@ fn gates_and_cell<T: Float>(
             }
         }
         None => {
+            // f · 0 kept, so that the sum is the one the loop above computes with c_{−1} = 0.
             for j in 0..nh {
                 c[j] = flush(fg[j] * T::ZERO + ig[j] * gg[j]);
             }
@@ -649,7 +650,7 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
 
-    fn setup(hidden: usize, batch: usize) -> (Lstm<f64>, Vec<f64>, Vec<f64>) {
+    fn setup<T: Float>(hidden: usize, batch: usize) -> (Lstm<T>, Vec<T>, Vec<T>) {
         let shape = LstmShape {
             input: 5,
             hidden,
@@ -657,12 +658,14 @@ mod tests {
             steps: 4,
         };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-        let l = Lstm::<f64>::init(shape, &mut rng);
+        let l = Lstm::<T>::init(shape, &mut rng);
         use rand::Rng;
         let x = (0..batch * 4 * 5)
-            .map(|_| rng.gen_range(-1.5..1.5))
+            .map(|_| T::from_f64(rng.gen_range(-1.5..1.5)))
             .collect();
-        let dy = (0..batch * 3).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let dy = (0..batch * 3)
+            .map(|_| T::from_f64(rng.gen_range(-1.0..1.0)))
+            .collect();
         (l, x, dy)
     }
 
@@ -698,23 +701,11 @@ mod tests {
     #[test]
     fn f32_split_passes_give_the_same_bits_on_every_kernel_path() {
         use pcm_num::{with_kernel_path, KernelPath};
-        use rand::Rng;
         // 37 units: parts and windows whose lengths leave remainders for every lane width.
-        let shape = LstmShape {
-            input: 5,
-            hidden: 37,
-            output: 3,
-            steps: 4,
-        };
         let batch = 6;
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-        let l = Lstm::<f32>::init(shape, &mut rng);
-        let x: Vec<f32> = (0..batch * 4 * 5)
-            .map(|_| rng.gen_range(-2.0..2.0))
-            .collect();
-        let dy: Vec<f32> = (0..batch * 3).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let (l, x, dy) = setup::<f32>(37, batch);
         for parts in [1, 2] {
-            let layout = SplitLayout::new(shape, parts);
+            let layout = SplitLayout::new(l.shape, parts);
             let params = l.to_split(&layout);
             let run = |path| {
                 with_kernel_path(path, || {
