@@ -2,7 +2,8 @@
 //!
 //! For `f32` these use a branch-free exponential (range reduction x = n·ln 2 + r, |r| ≤ ln2/2,
 //! degree-7 Taylor polynomial for eʳ, 2ⁿ assembled from the exponent bits) so the loops vectorise;
-//! on x86-64 the loop is compiled a second time with AVX2 + FMA and chosen at run time. Absolute
+//! on x86-64 the loop is also compiled for AVX-512F and for AVX2 + FMA, chosen at run time
+//! ([`crate::dispatch`]). Absolute
 //! error below 3·10⁻⁷ against the exact functions (tested). For `f64` (gradient checks) they are
 //! the exact `std` functions. NaN inputs give NaN outputs; ±∞ saturate. The f32 sigmoid flushes
 //! outputs below 10⁻²⁰ to 0 and the f32 tanh never returns a subnormal number, so saturated
@@ -12,8 +13,8 @@ use crate::float::sealed::{Sealed, Token};
 use crate::Float;
 
 /// σ(x) = 1 / (1 + e^(−x)) in place: exact for `f64`, the fast approximation of the module
-/// docs for `f32` (AVX2 + FMA where the CPU has it and [`crate::KernelPath`] allows it; the
-/// same bits either way).
+/// docs for `f32` (AVX-512F or AVX2 + FMA where the CPU has it and [`crate::KernelPath`]
+/// allows it; the same bits on every path).
 ///
 /// ```
 /// let mut x = [0.0f64, 2.0];
@@ -26,8 +27,8 @@ pub fn sigmoid_inplace<T: Float>(x: &mut [T]) {
 }
 
 /// tanh(x) in place: exact for `f64`, the fast approximation of the module docs for `f32`
-/// (AVX2 + FMA where the CPU has it and [`crate::KernelPath`] allows it; the same bits either
-/// way).
+/// (AVX-512F or AVX2 + FMA where the CPU has it and [`crate::KernelPath`] allows it; the same
+/// bits on every path).
 ///
 /// ```
 /// let mut x = [0.0f64, 1.0];
@@ -107,46 +108,30 @@ fn tanh_loop(x: &mut [f32]) {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-mod x86 {
-    /// [`super::sigmoid_loop`] compiled for AVX2 + FMA (safe code; only the CPU features are
-    /// the caller's to check).
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) fn sigmoid_avx2(x: &mut [f32]) {
-        super::sigmoid_loop(x);
-    }
-
-    /// [`super::tanh_loop`] compiled for AVX2 + FMA.
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) fn tanh_avx2(x: &mut [f32]) {
-        super::tanh_loop(x);
-    }
-}
-
-/// σ over an f32 slice, choosing the widest instruction set the CPU and [`crate::KernelPath`]
-/// allow.
+/// σ over an f32 slice, compiled for the widest instruction set the CPU and
+/// [`crate::KernelPath`] allow ([`crate::dispatch`]: the same bits on every path).
+///
+/// On AVX-512 the clamps and the flush compile to mask registers and masked moves instead of
+/// AVX2's `vblendvps`, and the constants stay in the 32 vector registers. On a Zen 4 core,
+/// which splits every 512-bit operation into two 256-bit halves, that is still 1.56× AVX2's
+/// rate on long slices (0.56 against 0.87 ns an element) and 1.76× on the LSTM's slices of 100
+/// (`cargo run --release -p pcm-num --example act_rate`).
 pub(crate) fn sigmoid_slice_f32(x: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if crate::path::allows_avx2() && crate::path::x86::has_avx2() {
-        // SAFETY: the CPU supports AVX2 and FMA (detected just above); the function is safe
-        // code over the slice otherwise (bounds-checked loop).
-        unsafe { x86::sigmoid_avx2(x) };
-        return;
-    }
-    sigmoid_loop(x);
+    crate::dispatch(
+        crate::isa(),
+        #[inline(always)]
+        || sigmoid_loop(x),
+    );
 }
 
-/// tanh over an f32 slice, choosing the widest instruction set the CPU and
-/// [`crate::KernelPath`] allow.
+/// tanh over an f32 slice, compiled for the widest instruction set the CPU and
+/// [`crate::KernelPath`] allow (as [`sigmoid_slice_f32`]).
 pub(crate) fn tanh_slice_f32(x: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if crate::path::allows_avx2() && crate::path::x86::has_avx2() {
-        // SAFETY: the CPU supports AVX2 and FMA (detected just above); the function is safe
-        // code over the slice otherwise (bounds-checked loop).
-        unsafe { x86::tanh_avx2(x) };
-        return;
-    }
-    tanh_loop(x);
+    crate::dispatch(
+        crate::isa(),
+        #[inline(always)]
+        || tanh_loop(x),
+    );
 }
 
 #[cfg(test)]

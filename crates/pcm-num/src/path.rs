@@ -25,7 +25,7 @@ use std::sync::atomic::{AtomicU8, Ordering};
 /// |---|---|---|---|
 /// | [`crate::gemm_rows`] (f32) | AVX-512 row kernel | AVX2 + FMA row kernel | faer's product |
 /// | [`crate::lstm_cell`] (f32) | AVX-512 cell kernel | portable loop built for AVX2 + FMA | portable loop |
-/// | [`crate::sigmoid_inplace`], [`crate::tanh_inplace`] (f32) | loop built for AVX2 + FMA | the same | portable loop |
+/// | [`crate::sigmoid_inplace`], [`crate::tanh_inplace`] (f32) | loop built for AVX-512F | loop built for AVX2 + FMA | portable loop |
 /// | [`crate::Adam::step`], [`crate::Adam::step_par`], [`crate::Adam::step_team`] (f32 and f64) | loop built for AVX-512F | loop built for AVX2 + FMA | portable loop |
 ///
 /// A loop built for AVX-512F or AVX2 and its portable loop are the same source code and give

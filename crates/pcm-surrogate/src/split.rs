@@ -53,25 +53,16 @@ fn flush<T: Float>(v: T) -> T {
 }
 
 /// One window's gate gradients at one step (the loop of [`SplitPass::backward`]): from the gates
-/// `gr = [i f g o]`, tanh c_t, c_{t−1} (`None` at t = 0) and dh_t, it writes
-/// da = [da_i da_f da_g da_o] and turns dc_t⁺ into dc_{t−1}⁺ in place. All slices are one
-/// window's (H or 4H long), so the loop runs without bounds checks and vectorises.
+/// `ga = [i f g o]`, tanh c_t, c_{t−1} (`None` at t = 0) and dh_t, it overwrites `ga` with
+/// da = [da_i da_f da_g da_o] (unit j's four gates are read before its four gradients are
+/// written) and turns dc_t⁺ into dc_{t−1}⁺ in place. All slices are one window's (H or 4H
+/// long), so the loop runs without bounds checks and vectorises.
 #[inline(always)]
-fn gate_grads<T: Float>(
-    gr: &[T],
-    tc: &[T],
-    cp: Option<&[T]>,
-    dh: &[T],
-    dc: &mut [T],
-    da: &mut [T],
-) {
+fn gate_grads<T: Float>(ga: &mut [T], tc: &[T], cp: Option<&[T]>, dh: &[T], dc: &mut [T]) {
     let nh = tc.len();
-    let (gi, rest) = gr[..4 * nh].split_at(nh);
-    let (gf, rest) = rest.split_at(nh);
-    let (gg, go) = rest.split_at(nh);
-    let (dai, rest) = da[..4 * nh].split_at_mut(nh);
-    let (daf, rest) = rest.split_at_mut(nh);
-    let (dag, dao) = rest.split_at_mut(nh);
+    let (gi, rest) = ga[..4 * nh].split_at_mut(nh);
+    let (gf, rest) = rest.split_at_mut(nh);
+    let (gg, go) = rest.split_at_mut(nh);
     let (dh, dc, cp) = (&dh[..nh], &mut dc[..nh], cp.map(|c| &c[..nh]));
     for j in 0..nh {
         let (iv, fv, gv, ov) = (gi[j], gf[j], gg[j], go[j]);
@@ -81,10 +72,10 @@ fn gate_grads<T: Float>(
             Some(c) => c[j],
             None => T::ZERO,
         };
-        dai[j] = flush(dct * gv * iv * (T::ONE - iv));
-        daf[j] = flush(dct * cpv * fv * (T::ONE - fv));
-        dag[j] = flush(dct * iv * (T::ONE - gv * gv));
-        dao[j] = flush(dh[j] * tcv * ov * (T::ONE - ov));
+        gi[j] = flush(dct * gv * iv * (T::ONE - iv));
+        gf[j] = flush(dct * cpv * fv * (T::ONE - fv));
+        gg[j] = flush(dct * iv * (T::ONE - gv * gv));
+        go[j] = flush(dh[j] * tcv * ov * (T::ONE - ov));
         dc[j] = flush(dct * fv);
     }
 }
@@ -225,13 +216,14 @@ struct Part<T> {
     hq: usize,
     /// This part's copy of Z_t = [x_t | h_{t−1}] for every step: S × cap × (I+H).
     z: Vec<T>,
-    /// Activated gates [i f g o] of its units: S × cap × 4|U_q|.
+    /// Activated gates [i f g o] of its units: S × cap × 4|U_q|. The backward pass overwrites
+    /// step t's with the gate gradients da_t = [da_i da_f da_g da_o] once it has read them
+    /// (one buffer instead of two keeps the batch's working set in the caches: it is 0.4 MB
+    /// smaller at the default shape).
     gates: Vec<T>,
     /// c_t and tanh c_t: S × cap × |U_q|.
     c: Vec<T>,
     tc: Vec<T>,
-    /// Gate gradients: S × cap × 4|U_q|.
-    da: Vec<T>,
     /// dh_t and dc_t⁺ of its units: cap × |U_q|.
     dh: Vec<T>,
     dc: Vec<T>,
@@ -245,6 +237,9 @@ pub struct SplitPass<T> {
     layout: SplitLayout,
     capacity: usize,
     batch: usize,
+    /// The last forward pass's activations are intact: [`SplitPass::backward`] overwrites the
+    /// gates with their gradients, so it runs once per forward pass.
+    fresh: bool,
     /// Size of a part's block in `h` (cap × the largest |U_q|).
     h_block: usize,
     parts: Vec<Part<T>>,
@@ -277,7 +272,6 @@ impl<T: Float> SplitPass<T> {
                     gates: zero(ns * capacity * 4 * hq),
                     c: zero(ns * capacity * hq),
                     tc: zero(ns * capacity * hq),
-                    da: zero(ns * capacity * 4 * hq),
                     dh: zero(capacity * hq),
                     dc: zero(capacity * hq),
                     sq: T::ZERO,
@@ -289,6 +283,7 @@ impl<T: Float> SplitPass<T> {
         Self {
             capacity,
             batch: 0,
+            fresh: false,
             h_block,
             h: zero(2 * np * h_block),
             partial: zero(2 * np * capacity * nh),
@@ -335,6 +330,7 @@ impl<T: Float> SplitPass<T> {
         assert!(params.len() == sh.n_params());
         assert!(x.len() >= batch * ns * ni && out.len() >= batch * no);
         self.batch = batch;
+        self.fresh = true;
         let layout = &self.layout;
         let hb = self.h_block;
         let np = self.parts.len();
@@ -434,11 +430,16 @@ impl<T: Float> SplitPass<T> {
 
     /// Backpropagation through time for the last [`SplitPass::forward`]: given dL/dy in `dy`
     /// (`dy[w·O + o]`), **writes** dL/dθ into `grad` in the split layout (the equations of
-    /// [`Lstm::backward`]; every entry is overwritten).
+    /// [`Lstm::backward`]; every entry is overwritten). It overwrites the forward pass's gates
+    /// with their gradients, so each forward pass allows one backward pass.
     ///
     /// # Panics
-    /// If a slice is too short.
+    /// If a slice is too short, or if no forward pass ran since the last backward pass.
     pub fn backward(&mut self, params: &[T], dy: &[T], grad: &mut [T]) {
+        assert!(
+            std::mem::take(&mut self.fresh),
+            "SplitPass::backward needs a forward pass since the last backward pass"
+        );
         let sh = self.layout.shape;
         let (ni, nh, no, ns) = (sh.input, sh.hidden, sh.output, sh.steps);
         let zw = sh.z_width();
@@ -530,12 +531,11 @@ impl<T: Float> SplitPass<T> {
                                     &part.c[o..o + hq]
                                 });
                                 gate_grads(
-                                    &part.gates[g_off + w * g4q..g_off + (w + 1) * g4q],
+                                    &mut part.gates[g_off + w * g4q..g_off + (w + 1) * g4q],
                                     &part.tc[c_off + w * hq..c_off + (w + 1) * hq],
                                     cp,
                                     &part.dh[w * hq..(w + 1) * hq],
                                     &mut part.dc[w * hq..(w + 1) * hq],
-                                    &mut part.da[g_off + w * g4q..g_off + (w + 1) * g4q],
                                 );
                             }
                         },
@@ -544,7 +544,7 @@ impl<T: Float> SplitPass<T> {
                         // This part's share of dh_{t−1}: da_t[:, U_q] · W_hh[:, U_q]ᵀ.
                         gemm(
                             T::ONE,
-                            View::new(&part.da[g_off..g_off + batch * g4q], batch, g4q),
+                            View::new(&part.gates[g_off..g_off + batch * g4q], batch, g4q),
                             View::new(&wq[ni * g4q..], nh, g4q).t(),
                             T::ZERO,
                             ViewMut::new(&mut partial_out[..batch * nh], batch, nh),
@@ -557,7 +557,7 @@ impl<T: Float> SplitPass<T> {
                     part_weight_grads(part, sh, cap, batch, g_w);
                     g_b.fill(T::ZERO);
                     for s in 0..ns {
-                        let rows = &part.da[s * cap * g4q..s * cap * g4q + batch * g4q];
+                        let rows = &part.gates[s * cap * g4q..s * cap * g4q + batch * g4q];
                         for r in rows.chunks_exact(g4q) {
                             for (gb, &d) in g_b.iter_mut().zip(r) {
                                 *gb += d;
@@ -600,7 +600,7 @@ fn part_weight_grads<T: Float>(
         gemm(
             T::ONE,
             View::with_stride(&part.z[..rows * zw], rows, ni, zw).t(),
-            View::new(&part.da[..rows * g4q], rows, g4q),
+            View::new(&part.gates[..rows * g4q], rows, g4q),
             T::ZERO,
             ViewMut::new(g_in, ni, g4q),
             Par::Seq,
@@ -610,7 +610,7 @@ fn part_weight_grads<T: Float>(
             gemm(
                 T::ONE,
                 View::with_stride(&part.z[batch * zw + ni..rows * zw], r1, nh, zw).t(),
-                View::new(&part.da[batch * g4q..rows * g4q], r1, g4q),
+                View::new(&part.gates[batch * g4q..rows * g4q], r1, g4q),
                 T::ZERO,
                 ViewMut::new(g_hid, nh, g4q),
                 Par::Seq,
@@ -623,7 +623,7 @@ fn part_weight_grads<T: Float>(
     g_w.fill(T::ZERO);
     for t in 0..ns {
         let z = &part.z[t * cap * zw..t * cap * zw + batch * zw];
-        let da = &part.da[t * cap * g4q..t * cap * g4q + batch * g4q];
+        let da = &part.gates[t * cap * g4q..t * cap * g4q + batch * g4q];
         let rows = if t == 0 { ni } else { zw };
         gemm(
             T::ONE,
@@ -678,6 +678,21 @@ mod tests {
         let mut grad = vec![0.0; l.params.len()];
         l.backward(dy, &mut ws, &mut grad);
         (out, grad)
+    }
+
+    /// The backward pass overwrites the gates with their gradients, so a second one without a
+    /// forward pass in between would use gradients as gates: it must refuse instead.
+    #[test]
+    #[should_panic(expected = "needs a forward pass since the last backward pass")]
+    fn a_second_backward_pass_without_a_forward_pass_is_refused() {
+        let (l, x, dy) = setup::<f64>(6, 3);
+        let layout = SplitLayout::new(l.shape, 2);
+        let params = l.to_split(&layout);
+        let mut pass = SplitPass::new(layout, 3);
+        let (mut out, mut grad) = (vec![0.0; 9], vec![0.0; params.len()]);
+        pass.forward(&params, &x, 3, &mut out);
+        pass.backward(&params, &dy, &mut grad);
+        pass.backward(&params, &dy, &mut grad);
     }
 
     #[test]
