@@ -252,9 +252,15 @@ struct StepConsts<T> {
 fn step_loop<T: Float>(params: &mut [T], grads: &[T], m: &mut [T], v: &mut [T], k: &StepConsts<T>) {
     for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(m).zip(v) {
         let g = g * k.gs;
-        *m = k.b1 * *m + k.ob1 * g;
-        *v = k.b2 * *v + k.ob2 * g * g;
-        *p -= k.lr_t * *m / (v.sqrt() + k.eps_t);
+        // The new moments stay in registers. Written as `*m = …` and read back as `*m`, the
+        // loop compiled to a store and a reload of the same 64 bytes, and on Zen 4 a 512-bit
+        // store does not forward to the load that follows: the step ran 2.4× slower (79
+        // against 33 µs at the surrogate's size, example `adam_rate`).
+        let m_new = k.b1 * *m + k.ob1 * g;
+        let v_new = k.b2 * *v + k.ob2 * g * g;
+        *m = m_new;
+        *v = v_new;
+        *p -= k.lr_t * m_new / (v_new.sqrt() + k.eps_t);
     }
 }
 
