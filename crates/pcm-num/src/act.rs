@@ -3,11 +3,11 @@
 //! For `f32` these use a branch-free exponential (range reduction x = n·ln 2 + r, |r| ≤ ln2/2,
 //! degree-7 Taylor polynomial for eʳ, 2ⁿ assembled from the exponent bits) so the loops vectorise;
 //! on x86-64 the loop is also compiled for AVX-512F and for AVX2 + FMA, chosen at run time
-//! ([`crate::dispatch`]). Absolute
-//! error below 3·10⁻⁷ against the exact functions (tested). For `f64` (gradient checks) they are
-//! the exact `std` functions. NaN inputs give NaN outputs; ±∞ saturate. The f32 sigmoid flushes
-//! outputs below 10⁻²⁰ to 0 and the f32 tanh never returns a subnormal number, so saturated
-//! networks do not fall into the slow subnormal arithmetic of x86 CPUs.
+//! ([`crate::dispatch`]). Absolute error below 3·10⁻⁷ against the exact functions (tested).
+//! For `f64` (gradient checks) they are the exact `std` functions. NaN inputs give NaN
+//! outputs; ±∞ saturate. The f32 sigmoid flushes outputs below 10⁻²⁰ to 0 and the f32 tanh
+//! never returns a subnormal number, so saturated networks do not fall into the slow
+//! subnormal arithmetic of x86 CPUs.
 
 use crate::float::sealed::{Sealed, Token};
 use crate::Float;

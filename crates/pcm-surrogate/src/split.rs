@@ -218,8 +218,8 @@ struct Part<T> {
     z: Vec<T>,
     /// Activated gates [i f g o] of its units: S × cap × 4|U_q|. The backward pass overwrites
     /// step t's with the gate gradients da_t = [da_i da_f da_g da_o] once it has read them
-    /// (one buffer instead of two keeps the batch's working set in the caches: it is 0.4 MB
-    /// smaller at the default shape).
+    /// (one buffer instead of two: the batch's working set is 0.4 MB smaller at the default
+    /// shape).
     gates: Vec<T>,
     /// c_t and tanh c_t: S × cap × |U_q|.
     c: Vec<T>,
