@@ -16,6 +16,9 @@
 use pcm_num::{kernel_path, sigmoid_inplace, tanh_inplace, with_kernel_path, KernelPath};
 use std::time::Instant;
 
+mod common;
+use common::{median, rounds_arg};
+
 /// An activation over a slice in place.
 type Activation = fn(&mut [f32]);
 
@@ -40,22 +43,8 @@ fn rate(path: KernelPath, f: Activation, orig: &[f32], len: usize) -> f64 {
     })
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
-
 fn main() {
-    let rounds: usize = std::env::args()
-        .nth(1)
-        .and_then(|a| a.parse().ok())
-        .unwrap_or(5)
-        .max(1);
+    let rounds = rounds_arg(5);
     let n = 32 * 400;
     let orig: Vec<f32> = (0..n)
         .map(|i| ((i * 7919) % 1000) as f32 * 0.01 - 5.0)

@@ -12,12 +12,11 @@
 use pcm_num::{Adam, AdamConfig, Team};
 use std::time::Instant;
 
+mod common;
+use common::{median, rounds_arg};
+
 fn main() {
-    let rounds: usize = std::env::args()
-        .nth(1)
-        .and_then(|a| a.parse().ok())
-        .unwrap_or(5)
-        .max(1);
+    let rounds = rounds_arg(5);
     let mut team = Team::new(2);
     for n in [168_600usize, 168_600 / 8] {
         let mut params: Vec<f32> = (0..n).map(|i| (i % 100) as f32 * 0.01).collect();
@@ -34,7 +33,7 @@ fn main() {
             n,
         );
         let reps = 1000;
-        let mut times: Vec<f64> = (0..rounds)
+        let times: Vec<f64> = (0..rounds)
             .map(|_| {
                 let t = Instant::now();
                 for _ in 0..reps {
@@ -44,8 +43,7 @@ fn main() {
                 t.elapsed().as_secs_f64() / reps as f64
             })
             .collect();
-        times.sort_by(f64::total_cmp);
-        let t = times[rounds / 2];
+        let t = median(times);
         println!(
             "{n:6} parameters, 2 members: {:.1} us per step, {:.3} ns per parameter per member",
             t * 1e6,

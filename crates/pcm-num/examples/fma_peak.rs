@@ -20,6 +20,9 @@ use pcm_num::{isa, with_kernel_path, Isa, KernelPath};
 use std::hint::black_box;
 use std::time::Instant;
 
+mod common;
+use common::median;
+
 /// Independent accumulator chains per kernel.
 const CHAINS: usize = 12;
 
@@ -183,11 +186,6 @@ fn supported() -> Vec<Isa> {
         out.push(Isa::Fallback);
     }
     out
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 fn main() {

@@ -14,6 +14,9 @@ use pcm_num::{gemm_rows, kernel_path, with_kernel_path, KernelPath, View, ViewMu
 use std::hint::black_box;
 use std::time::Instant;
 
+mod common;
+use common::median;
+
 fn fill(n: usize, seed: u64) -> Vec<f32> {
     let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(3);
     (0..n)
@@ -52,11 +55,6 @@ fn gflops(path: KernelPath, m: usize, k: usize, n: usize, secs: f64) -> f64 {
         let reps = ((secs / run(reps)) * reps as f64).ceil().max(1.0) as usize;
         2.0 * (m * n * k) as f64 * reps as f64 / run(reps) / 1e9
     })
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 fn main() {
