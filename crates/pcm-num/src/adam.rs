@@ -424,11 +424,11 @@ mod tests {
     fn a_scaled_team_step_is_the_scaled_gradient_then_the_step() {
         let g: Vec<f32> = varied_grads().iter().map(|&x| x as f32).collect();
         let n = g.len();
+        let mut team = crate::Team::new(2);
         for s in [1.0f32, 0.37, 1e-3] {
             let (mut want, mut got) = (vec![0.25f32; n], vec![0.25f32; n]);
             let mut a = Adam::<f32>::new(AdamConfig::default(), n);
             let mut b = Adam::<f32>::new(AdamConfig::default(), n);
-            let mut team = crate::Team::new(2);
             for t in 0..4 {
                 let mut gt: Vec<f32> = g.iter().map(|&x| x * (1.0 + t as f32)).collect();
                 b.step_team_scaled(&mut team, &mut got, &gt, s).unwrap();

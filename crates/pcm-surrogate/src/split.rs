@@ -106,20 +106,14 @@ fn gates_and_cell<T: Float>(
     let (ig, rest) = a.split_at(nh);
     let (fg, rest) = rest.split_at(nh);
     let (gg, og) = rest.split_at(nh);
-    let (tc, h) = (&mut tc[..nh], &mut h[..nh]);
-    match c_prev {
-        Some(cp) => {
-            let cp = &cp[..nh];
-            for j in 0..nh {
-                c[j] = flush(fg[j] * cp[j] + ig[j] * gg[j]);
-            }
-        }
-        None => {
-            // f · 0 kept, so that the sum is the one the loop above computes with c_{−1} = 0.
-            for j in 0..nh {
-                c[j] = flush(fg[j] * T::ZERO + ig[j] * gg[j]);
-            }
-        }
+    let (tc, h, cp) = (&mut tc[..nh], &mut h[..nh], c_prev.map(|c| &c[..nh]));
+    for j in 0..nh {
+        // c_{−1} = 0 with f · 0 kept, so that the first step's sum is every other step's.
+        let cpv = match cp {
+            Some(c) => c[j],
+            None => T::ZERO,
+        };
+        c[j] = flush(fg[j] * cpv + ig[j] * gg[j]);
     }
     h.copy_from_slice(c);
     tanh_inplace(h);
@@ -236,10 +230,10 @@ struct Part<T> {
 pub struct SplitPass<T> {
     layout: SplitLayout,
     capacity: usize,
-    batch: usize,
-    /// The last forward pass's activations are intact: [`SplitPass::backward`] overwrites the
-    /// gates with their gradients, so it runs once per forward pass.
-    fresh: bool,
+    /// The batch of the last forward pass, while its activations are intact:
+    /// [`SplitPass::backward`] takes it, because it overwrites the gates with their gradients
+    /// (one backward pass per forward pass).
+    pending: Option<usize>,
     /// Size of a part's block in `h` (cap × the largest |U_q|).
     h_block: usize,
     parts: Vec<Part<T>>,
@@ -282,8 +276,7 @@ impl<T: Float> SplitPass<T> {
         let np = parts.len();
         Self {
             capacity,
-            batch: 0,
-            fresh: false,
+            pending: None,
             h_block,
             h: zero(2 * np * h_block),
             partial: zero(2 * np * capacity * nh),
@@ -329,8 +322,7 @@ impl<T: Float> SplitPass<T> {
         assert!(batch <= cap, "batch {batch} > capacity {cap}");
         assert!(params.len() == sh.n_params());
         assert!(x.len() >= batch * ns * ni && out.len() >= batch * no);
-        self.batch = batch;
-        self.fresh = true;
+        self.pending = Some(batch);
         let layout = &self.layout;
         let hb = self.h_block;
         let np = self.parts.len();
@@ -436,14 +428,14 @@ impl<T: Float> SplitPass<T> {
     /// # Panics
     /// If a slice is too short, or if no forward pass ran since the last backward pass.
     pub fn backward(&mut self, params: &[T], dy: &[T], grad: &mut [T]) {
-        assert!(
-            std::mem::take(&mut self.fresh),
-            "SplitPass::backward needs a forward pass since the last backward pass"
-        );
+        let batch = self
+            .pending
+            .take()
+            .expect("SplitPass::backward needs a forward pass since the last backward pass");
         let sh = self.layout.shape;
         let (ni, nh, no, ns) = (sh.input, sh.hidden, sh.output, sh.steps);
         let zw = sh.z_width();
-        let (cap, batch) = (self.capacity, self.batch);
+        let cap = self.capacity;
         assert!(params.len() == sh.n_params() && grad.len() == sh.n_params());
         assert!(dy.len() >= batch * no);
         let vt = &params[sh.off_v()..sh.off_c()];
