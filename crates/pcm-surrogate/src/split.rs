@@ -68,10 +68,7 @@ fn gate_grads<T: Float>(ga: &mut [T], tc: &[T], cp: Option<&[T]>, dh: &[T], dc: 
         let (iv, fv, gv, ov) = (gi[j], gf[j], gg[j], go[j]);
         let tcv = tc[j];
         let dct = dc[j] + dh[j] * ov * (T::ONE - tcv * tcv);
-        let cpv = match cp {
-            Some(c) => c[j],
-            None => T::ZERO,
-        };
+        let cpv = cp.map_or(T::ZERO, |c| c[j]);
         gi[j] = flush(dct * gv * iv * (T::ONE - iv));
         gf[j] = flush(dct * cpv * fv * (T::ONE - fv));
         gg[j] = flush(dct * iv * (T::ONE - gv * gv));
@@ -109,10 +106,7 @@ fn gates_and_cell<T: Float>(
     let (tc, h, cp) = (&mut tc[..nh], &mut h[..nh], c_prev.map(|c| &c[..nh]));
     for j in 0..nh {
         // c_{−1} = 0 with f · 0 kept, so that the first step's sum is every other step's.
-        let cpv = match cp {
-            Some(c) => c[j],
-            None => T::ZERO,
-        };
+        let cpv = cp.map_or(T::ZERO, |c| c[j]);
         c[j] = flush(fg[j] * cpv + ig[j] * gg[j]);
     }
     h.copy_from_slice(c);
